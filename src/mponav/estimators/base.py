@@ -1,0 +1,41 @@
+"""What every estimator returns, and the shape every estimator has.
+
+An estimator is a small class: frozen ``params`` (a dataclass), a ``state`` that can be
+saved and restored, ``step(...)`` for one sample, and a batch ``run(log)`` that goes over a
+whole :class:`~mponav.log.SensorLog` with the same code and returns an :class:`Estimate`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["Estimate"]
+
+
+@dataclass
+class Estimate:
+    """Estimated attitude (and optionally position/velocity) at the IMU sample times.
+
+    ``q_wxyz`` rotates body (FRD) vectors into NED.  ``extra`` holds per-sample arrays that
+    some estimators have (``gyro_bias_b`` (N,3) rad/s, ``P_diag`` (N,n), ``lat``/``lon`` rad,
+    ``alt`` m, ``v_n`` m/s); ``info`` holds run facts (counts of rejected updates, notes on
+    what the missing streams cost, the gain recomputation count, ...).
+    """
+
+    method: str
+    t: np.ndarray
+    q_wxyz: np.ndarray
+    runtime_s: float = float("nan")
+    extra: dict = field(default_factory=dict)
+    info: dict = field(default_factory=dict)
+
+    def euler(self) -> np.ndarray:
+        """``(roll, pitch, yaw)`` in rad, shape (N, 3)."""
+        from mponav.rotation import euler_from_q_wxyz
+
+        return euler_from_q_wxyz(self.q_wxyz)
+
+    def __len__(self):
+        return len(self.t)
