@@ -1,0 +1,55 @@
+"""Estimators and the registry the CLI uses.
+
+Every estimator class takes ``params`` (a frozen dataclass, defaults documented) and has
+``run(log, *, progress=False, mag_cal=None) -> Estimate``; the streaming API is
+``reset(...)`` then ``step(...)`` per IMU sample.  Names are the CLI's ``--method`` values.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from mponav.errors import ConfigError
+from mponav.estimators.base import Estimate
+
+__all__ = ["Estimate", "METHODS", "available_methods", "make_estimator", "describe_methods"]
+
+#: method name -> ("module", "ClassName", one-line description)
+METHODS: dict[str, tuple[str, str, str]] = {
+    "ekf": ("mponav.estimators.ekf", "EkfAhrs", "Extended Kalman filter AHRS (paper's baseline)"),
+    "mpo": ("mponav.estimators.mpo", "MpoAhrs", "Model Predictive Observer AHRS (the paper's method)"),
+}
+
+
+def _load(name: str):
+    if name not in METHODS:
+        raise ConfigError(
+            f"unknown method {name!r}; available: {', '.join(available_methods())}"
+        )
+    module, cls, _ = METHODS[name]
+    try:
+        return getattr(importlib.import_module(module), cls)
+    except (ImportError, AttributeError) as exc:  # an optional peer that is not installed
+        raise ConfigError(f"method {name!r} is not available here: {exc}") from exc
+
+
+def available_methods() -> list[str]:
+    """Names of the methods whose implementation can be imported here."""
+    out = []
+    for name in METHODS:
+        try:
+            _load(name)
+        except ConfigError:
+            continue
+        out.append(name)
+    return out
+
+
+def describe_methods() -> dict[str, str]:
+    return {k: v[2] for k, v in METHODS.items()}
+
+
+def make_estimator(name: str, **params):
+    """An estimator instance by CLI name; ``params`` override the documented defaults."""
+    cls = _load(name)
+    return cls.from_options(**params) if params else cls()

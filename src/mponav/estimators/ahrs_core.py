@@ -1,0 +1,396 @@
+"""What every AHRS estimator does the same way: state layout, propagation, acceleration
+compensation from GPS, magnetic-disturbance checks and the measurement innovations.
+
+The EKF and the MPO differ only in how an innovation becomes a correction (a Kalman gain
+from a propagated covariance, or a gain from :func:`mponav.mpo.observer_gain`); everything
+here is shared, and the model equations themselves live in :mod:`mponav.models.ahrs`.
+
+State and parameters are flat float64 arrays (numba kernels take them as they are); the
+index constants below name every slot, and :class:`AhrsParams` builds the parameter array.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+from numba import njit
+
+from mponav.errors import ConfigError
+from mponav.models.ahrs import (
+    dcm_from_quat,
+    gravity_measurement,
+    initial_attitude,
+    mag_heading_innovation,
+    course_innovation,
+    propagate_attitude,
+    rotate_yaw,
+    wrap,
+)
+
+# ---- state slots -------------------------------------------------------------------------
+S_Q = 0  # q_wxyz, 4
+S_B = 4  # gyro bias, 3 (rad/s)
+S_T = 7  # time of the last IMU sample
+S_GYR = 8  # last gyro sample, 3 (applies over [t_k, t_k+1))
+S_INIT = 11  # 1 once initialised
+S_YAW_OK = 12  # 1 once yaw came from a magnetometer or a GPS course
+S_ACC_SUM = 13  # 3, accelerometer samples summed since the last gravity update
+S_ACC_N = 16
+S_ACC_T = 17  # time of the last gravity update
+S_VB_FIX = 18  # 3, GPS velocity at the last fix in body axes (for the turn term)
+S_VN_FIX = 21  # 3, GPS velocity at the last fix (NED)
+S_VN_PREV = 24  # 3, GPS velocity at the fix before
+S_T_FIX = 27
+S_T_FIX_PREV = 28
+S_N_FIX = 29
+S_MAG_NORM = 30  # reference field norm (learned when not given)
+S_MAG_DIP = 31  # reference dip angle (rad)
+S_MAG_NREF = 32  # samples that went into the learned reference
+S_T_MAG = 33  # time of the last magnetometer update
+S_T_COURSE = 34
+# counters (reported in Estimate.info)
+S_N_ACC = 35
+S_N_ACC_GATED = 36
+S_N_MAG = 37
+S_N_MAG_DISTURBED = 38
+S_N_MAG_GATED = 39
+S_N_COURSE = 40
+S_N_COURSE_GATED = 41
+S_N_GPS_STALE = 42
+STATE_SIZE = 44
+
+COUNTERS = {
+    "gravity_updates": S_N_ACC,
+    "gravity_gated": S_N_ACC_GATED,
+    "mag_updates": S_N_MAG,
+    "mag_rejected_disturbed": S_N_MAG_DISTURBED,
+    "mag_gated": S_N_MAG_GATED,
+    "course_updates": S_N_COURSE,
+    "course_gated": S_N_COURSE_GATED,
+}
+
+# ---- parameter slots ---------------------------------------------------------------------
+P_ARW = 0
+P_BIAS_RW = 1
+P_SIG_ACC = 2
+P_ACC_ADAPT = 3
+P_ACC_EVERY = 4
+P_SIG_MAG = 5
+P_SIG_COURSE = 6
+P_COURSE_MIN_SPEED = 7
+P_GATE_ACC = 8
+P_GATE_HEADING = 9
+P_DECL = 10
+P_MAG_NORM_TOL = 11
+P_MAG_DIP_TOL = 12
+P_MAG_HEADING_ONLY = 13
+P_ACC_COMP = 14
+P_P0_TILT = 15
+P_P0_YAW = 16
+P_P0_BIAS = 17
+P_G = 18
+P_USE_COURSE = 19
+P_GPS_TIMEOUT = 20
+P_MAG_REF_NORM = 21
+P_MAG_REF_DIP = 22
+P_MAG_LEARN_N = 23
+P_USE_MAG = 24
+PARAM_SIZE = 25
+
+ACC_COMP_MODES = {"off": 0, "body-velocity": 1, "gps-difference": 2}
+
+
+@dataclass(frozen=True)
+class AhrsParams:
+    """Noise model and options shared by the AHRS estimators (SI units; names say so).
+
+    The defaults describe an ADIS16407-class IMU on a car or aircraft with a 1 Hz GPS.
+    """
+
+    #: gyro angle random walk (white rate noise), rad/√s  (2 °/√h)
+    gyro_arw_rad_sqrt_s: float = math.radians(2.0) / 60.0
+    #: gyro bias random walk, rad/s/√s (a bias wandering ~0.007 °/s over ~100 s)
+    gyro_bias_rw_rad_s_sqrt_s: float = math.radians(0.007) / math.sqrt(100.0) * 2.0
+    #: std of one gravity measurement (averaged accelerometer), m/s²: vibration plus the
+    #: part of the vehicle acceleration the compensation misses
+    acc_sigma_m_s2: float = 0.5
+    #: inflation of the gravity measurement std per m/s² of mismatch between ‖f_b‖ and ‖f_n‖
+    acc_norm_adapt: float = 3.0
+    #: accelerometer samples averaged into one gravity update
+    acc_update_every: int = 5
+    #: std of one magnetic heading measurement, rad
+    mag_heading_sigma_rad: float = math.radians(3.0)
+    #: std of one GPS course measurement, rad (sideslip and crab included)
+    course_sigma_rad: float = math.radians(2.0)
+    #: GPS course is used only above this horizontal speed, m/s
+    course_min_speed_m_s: float = 5.0
+    #: normalised-innovation gates (χ²); above it the measurement is down-weighted by gate/NIS
+    gate_acc_chi2: float = 16.3  # 3 dof, 99.9 %
+    gate_heading_chi2: float = 10.8  # 1 dof, 99.9 %
+    #: magnetic declination, rad (true = magnetic + declination); NaN = not known
+    declination_rad: float = float("nan")
+    #: a magnetometer sample whose norm departs from the reference by more than this
+    #: fraction, or whose dip departs by more than ``mag_dip_tol_rad``, is skipped
+    mag_norm_tol: float = 0.10
+    mag_dip_tol_rad: float = math.radians(5.0)
+    #: reference field norm (log's unit) and dip (rad); NaN = learned from the first samples
+    mag_ref_norm: float = float("nan")
+    mag_ref_dip_rad: float = float("nan")
+    mag_learn_samples: int = 50
+    #: True: the magnetometer corrects heading only (its tilt coupling through the dip is
+    #: dropped from H), as VQF and Fusion do; False: the exact Jacobian
+    mag_heading_only: bool = True
+    #: vehicle-acceleration compensation of the gravity measurement from GPS velocity:
+    #: "body-velocity" (velocity fixed in body axes between fixes: cars, aircraft),
+    #: "gps-difference" (finite differences of GPS velocity: multirotors), "off"
+    acc_compensation: str = "body-velocity"
+    #: initial std of tilt, yaw (rad) and gyro bias (rad/s)
+    P0_tilt_rad: float = math.radians(5.0)
+    P0_yaw_rad: float = math.radians(20.0)
+    P0_gyro_bias_rad_s: float = math.radians(0.5)
+    #: gravity magnitude, m/s²
+    gravity_m_s2: float = 9.80665
+    use_course: bool = True
+    use_mag: bool = True
+    #: GPS velocity older than this is not used for acceleration compensation, s
+    gps_timeout_s: float = 2.5
+
+    def __post_init__(self):
+        if self.acc_compensation not in ACC_COMP_MODES:
+            raise ConfigError(
+                f"acc_compensation must be one of {sorted(ACC_COMP_MODES)}, got {self.acc_compensation!r}"
+            )
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if isinstance(v, float) and f.name not in ("declination_rad", "mag_ref_norm", "mag_ref_dip_rad"):
+                if not math.isfinite(v) or v < 0:
+                    raise ConfigError(f"{f.name} must be finite and >= 0, got {v!r}")
+        if self.acc_update_every < 1:
+            raise ConfigError(f"acc_update_every must be >= 1, got {self.acc_update_every}")
+
+    def replace(self, **kw) -> "AhrsParams":
+        unknown = set(kw) - {f.name for f in fields(self)}
+        if unknown:
+            raise ConfigError(f"unknown parameter(s): {', '.join(sorted(unknown))}")
+        return type(self)(**{**asdict(self), **kw})
+
+    def to_array(self) -> np.ndarray:
+        p = np.zeros(PARAM_SIZE)
+        p[P_ARW] = self.gyro_arw_rad_sqrt_s
+        p[P_BIAS_RW] = self.gyro_bias_rw_rad_s_sqrt_s
+        p[P_SIG_ACC] = self.acc_sigma_m_s2
+        p[P_ACC_ADAPT] = self.acc_norm_adapt
+        p[P_ACC_EVERY] = self.acc_update_every
+        p[P_SIG_MAG] = self.mag_heading_sigma_rad
+        p[P_SIG_COURSE] = self.course_sigma_rad
+        p[P_COURSE_MIN_SPEED] = self.course_min_speed_m_s
+        p[P_GATE_ACC] = self.gate_acc_chi2
+        p[P_GATE_HEADING] = self.gate_heading_chi2
+        p[P_DECL] = 0.0 if math.isnan(self.declination_rad) else self.declination_rad
+        p[P_MAG_NORM_TOL] = self.mag_norm_tol
+        p[P_MAG_DIP_TOL] = self.mag_dip_tol_rad
+        p[P_MAG_HEADING_ONLY] = float(self.mag_heading_only)
+        p[P_ACC_COMP] = ACC_COMP_MODES[self.acc_compensation]
+        p[P_P0_TILT] = self.P0_tilt_rad
+        p[P_P0_YAW] = self.P0_yaw_rad
+        p[P_P0_BIAS] = self.P0_gyro_bias_rad_s
+        p[P_G] = self.gravity_m_s2
+        p[P_USE_COURSE] = float(self.use_course)
+        p[P_GPS_TIMEOUT] = self.gps_timeout_s
+        p[P_MAG_REF_NORM] = self.mag_ref_norm
+        p[P_MAG_REF_DIP] = self.mag_ref_dip_rad
+        p[P_MAG_LEARN_N] = self.mag_learn_samples
+        p[P_USE_MAG] = float(self.use_mag)
+        return p
+
+
+def new_state() -> np.ndarray:
+    s = np.zeros(STATE_SIZE)
+    s[S_Q] = 1.0
+    s[S_T_FIX] = -np.inf
+    s[S_T_FIX_PREV] = -np.inf
+    s[S_T_MAG] = -np.inf
+    s[S_T_COURSE] = -np.inf
+    return s
+
+
+# ---- shared kernels ----------------------------------------------------------------------
+@njit(cache=True)
+def core_init(s, p, t, acc_b, mags, n_mag):
+    """Initialise from this sample's accelerometer and the first magnetometer sample."""
+    has_mag = n_mag > 0 and p[P_USE_MAG] > 0.0
+    m0 = mags[0] if n_mag > 0 else np.zeros(3)
+    q = initial_attitude(acc_b, m0, has_mag, p[P_DECL])
+    s[S_Q : S_Q + 4] = q
+    s[S_B : S_B + 3] = 0.0
+    s[S_T] = t
+    s[S_INIT] = 1.0
+    s[S_YAW_OK] = 1.0 if has_mag else 0.0
+    s[S_ACC_T] = t
+    s[S_MAG_NORM] = p[P_MAG_REF_NORM]
+    s[S_MAG_DIP] = p[P_MAG_REF_DIP]
+    s[S_MAG_NREF] = 0.0 if math.isnan(p[P_MAG_REF_NORM]) else 1e9
+
+
+@njit(cache=True)
+def core_propagate(s, t, gyr_b):
+    """Attitude from the previous sample time to ``t`` with the previous gyro sample.
+
+    Returns ``(dt, C_nb)`` after the step."""
+    dt = t - s[S_T]
+    omega = s[S_GYR : S_GYR + 3] - s[S_B : S_B + 3]
+    q = propagate_attitude(s[S_Q : S_Q + 4].copy(), omega, dt)
+    s[S_Q : S_Q + 4] = q
+    s[S_T] = t
+    s[S_GYR : S_GYR + 3] = gyr_b
+    return dt, dcm_from_quat(q)
+
+
+@njit(cache=True)
+def core_gps_fix(s, t_fix, v_n, C_nb):
+    """Remember a GPS velocity fix for the acceleration compensation."""
+    s[S_VN_PREV : S_VN_PREV + 3] = s[S_VN_FIX : S_VN_FIX + 3]
+    s[S_T_FIX_PREV] = s[S_T_FIX]
+    s[S_VN_FIX : S_VN_FIX + 3] = v_n
+    s[S_T_FIX] = t_fix
+    s[S_VB_FIX : S_VB_FIX + 3] = C_nb.T @ v_n
+    s[S_N_FIX] += 1.0
+
+
+@njit(cache=True)
+def vehicle_acceleration_n(s, p, t, C_nb, omega_b):
+    """Vehicle acceleration in NED from the GPS velocity (0 when there is none or it is stale)."""
+    a_n = np.zeros(3)
+    mode = p[P_ACC_COMP]
+    if mode == 0.0 or t - s[S_T_FIX] > p[P_GPS_TIMEOUT] or not np.isfinite(s[S_VN_FIX]):
+        return a_n
+    have_prev = s[S_T_FIX] - s[S_T_FIX_PREV] < p[P_GPS_TIMEOUT]
+    dtf = s[S_T_FIX] - s[S_T_FIX_PREV]
+    if mode == 2.0:
+        if have_prev and dtf > 0:
+            a_n = (s[S_VN_FIX : S_VN_FIX + 3] - s[S_VN_PREV : S_VN_PREV + 3]) / dtf
+        return a_n
+    # body-velocity: v_n(t) = C_nb v_b(fix)  ->  a_n = C_nb (ω × v_b) + (d|v|/dt) v̂_n
+    v_b = s[S_VB_FIX : S_VB_FIX + 3]
+    wxv = np.empty(3)
+    wxv[0] = omega_b[1] * v_b[2] - omega_b[2] * v_b[1]
+    wxv[1] = omega_b[2] * v_b[0] - omega_b[0] * v_b[2]
+    wxv[2] = omega_b[0] * v_b[1] - omega_b[1] * v_b[0]
+    a_n = C_nb @ wxv
+    speed = math.sqrt(v_b[0] ** 2 + v_b[1] ** 2 + v_b[2] ** 2)
+    if have_prev and dtf > 0 and speed > 0.5:
+        vp = s[S_VN_PREV : S_VN_PREV + 3]
+        a_t = (speed - math.sqrt(vp[0] ** 2 + vp[1] ** 2 + vp[2] ** 2)) / dtf
+        a_n += a_t * (C_nb @ v_b) / speed
+    return a_n
+
+
+@njit(cache=True)
+def core_acc_ready(s, p, acc_b):
+    """Accumulate an accelerometer sample; True when a gravity update is due."""
+    s[S_ACC_SUM : S_ACC_SUM + 3] += acc_b
+    s[S_ACC_N] += 1.0
+    return s[S_ACC_N] >= p[P_ACC_EVERY]
+
+
+@njit(cache=True)
+def gravity_innovation(s, p, t, C_nb):
+    """Averaged accelerometer minus its prediction: ``(ν (3), H (3×6), σ² per axis, dt)``."""
+    f_b = s[S_ACC_SUM : S_ACC_SUM + 3] / s[S_ACC_N]
+    s[S_ACC_SUM : S_ACC_SUM + 3] = 0.0
+    s[S_ACC_N] = 0.0
+    dt = t - s[S_ACC_T]
+    s[S_ACC_T] = t
+    omega = s[S_GYR : S_GYR + 3] - s[S_B : S_B + 3]
+    f_n = vehicle_acceleration_n(s, p, t, C_nb, omega)
+    f_n[2] -= p[P_G]
+    h, H = gravity_measurement(C_nb, f_n)
+    nu = f_b - h
+    mismatch = math.sqrt(f_b[0] ** 2 + f_b[1] ** 2 + f_b[2] ** 2) - math.sqrt(
+        f_n[0] ** 2 + f_n[1] ** 2 + f_n[2] ** 2
+    )
+    sig = p[P_SIG_ACC] + p[P_ACC_ADAPT] * abs(mismatch)
+    return nu, H, sig * sig, dt
+
+
+@njit(cache=True)
+def mag_innovation(s, p, t, C_nb, mag_b):
+    """Magnetic heading innovation, or ``ok = False`` when the field looks disturbed.
+
+    Returns ``(ok, ν, H (1×6), σ², dt)``.  The reference norm and dip are learned from the
+    first ``mag_learn_samples`` samples when they were not given (an undisturbed start is
+    then assumed, and the estimator says so in its notes)."""
+    nu, H, m_n = mag_heading_innovation(C_nb, mag_b, p[P_DECL], p[P_MAG_HEADING_ONLY] > 0.0)
+    norm = math.sqrt(m_n[0] ** 2 + m_n[1] ** 2 + m_n[2] ** 2)
+    dip = math.atan2(m_n[2], math.sqrt(m_n[0] ** 2 + m_n[1] ** 2))
+    dt = t - s[S_T_MAG]
+    if s[S_MAG_NREF] < p[P_MAG_LEARN_N]:
+        k = s[S_MAG_NREF]
+        s[S_MAG_NORM] = norm if k == 0 else (s[S_MAG_NORM] * k + norm) / (k + 1)
+        s[S_MAG_DIP] = dip if k == 0 else (s[S_MAG_DIP] * k + dip) / (k + 1)
+        s[S_MAG_NREF] = k + 1
+    elif (
+        abs(norm / s[S_MAG_NORM] - 1.0) > p[P_MAG_NORM_TOL]
+        or abs(dip - s[S_MAG_DIP]) > p[P_MAG_DIP_TOL]
+    ):
+        s[S_N_MAG_DISTURBED] += 1.0
+        return False, nu, H, 0.0, dt
+    s[S_T_MAG] = t
+    sig = p[P_SIG_MAG]
+    return True, nu, H, sig * sig, dt
+
+
+@njit(cache=True)
+def course_ok(s, p, speed):
+    return p[P_USE_COURSE] > 0.0 and speed >= p[P_COURSE_MIN_SPEED]
+
+
+@njit(cache=True)
+def course_meas(s, p, t, C_nb, course):
+    nu, H = course_innovation(C_nb, course)
+    dt = t - s[S_T_COURSE]
+    s[S_T_COURSE] = t
+    return nu, H, p[P_SIG_COURSE] ** 2, dt
+
+
+@njit(cache=True)
+def yaw_reset(s, nu):
+    """First heading source after a start without one: jump the yaw instead of filtering."""
+    s[S_Q : S_Q + 4] = rotate_yaw(s[S_Q : S_Q + 4].copy(), nu)
+    s[S_YAW_OK] = 1.0
+
+
+@njit(cache=True)
+def gate_scale(nis, gate):
+    """Soft gate: the measurement variance is multiplied by this (1 inside the gate)."""
+    return 1.0 if nis <= gate else nis / gate
+
+
+def stream_arrays(log):
+    """Flat arrays for the batch kernels, and per-IMU-sample index ranges of the other
+    streams (a measurement at time t is used at the first IMU sample at or after t)."""
+    t = log.imu.t
+    gyr = np.ascontiguousarray(log.imu.gyr_b)
+    acc = np.ascontiguousarray(log.imu.acc_b)
+    if log.mag is not None and len(log.mag):
+        mag = np.ascontiguousarray(log.mag.mag_b)
+        mag_hi = np.searchsorted(log.mag.t, t, side="right")
+    else:
+        mag = np.zeros((0, 3))
+        mag_hi = np.zeros(len(t), dtype=np.int64)
+    if log.gps is not None and len(log.gps):
+        g = log.gps
+        speed = np.hypot(g.v_n[:, 0], g.v_n[:, 1])
+        course = np.arctan2(g.v_n[:, 1], g.v_n[:, 0])
+        gps = np.ascontiguousarray(np.column_stack([g.t, g.v_n, course, speed]))
+        gps_hi = np.searchsorted(g.t, t, side="right")
+    else:
+        gps = np.zeros((0, 6))
+        gps_hi = np.zeros(len(t), dtype=np.int64)
+    return t, gyr, acc, mag, mag_hi.astype(np.int64), gps, gps_hi.astype(np.int64)
+
+
+def counters(s) -> dict:
+    return {k: int(s[i]) for k, i in COUNTERS.items()}

@@ -1,0 +1,124 @@
+"""Run preparation shared by the estimators: declination, notes on missing streams, progress."""
+
+from __future__ import annotations
+
+import math
+from datetime import date, datetime
+
+import numpy as np
+
+from mponav.errors import MissingStreamError
+
+__all__ = ["prepare_run", "resolve_declination", "progress_chunks", "stream_notes"]
+
+
+def _log_date(meta):
+    for key in ("date", "start_time_utc", "start_date"):
+        v = meta.get(key)
+        if v:
+            try:
+                return datetime.fromisoformat(str(v).replace("Z", "+00:00")).date()
+            except ValueError:
+                try:
+                    return date.fromisoformat(str(v)[:10])
+                except ValueError:
+                    return None
+    return None
+
+
+def _log_position(log):
+    for s in (log.gps, log.reference):
+        if s is not None and getattr(s, "lat", None) is not None and len(s.lat):
+            lat, lon = np.asarray(s.lat), np.asarray(s.lon)
+            ok = np.isfinite(lat) & np.isfinite(lon)
+            if ok.any():
+                i = int(np.flatnonzero(ok)[0])
+                alt = float(s.alt[i]) if s.alt is not None and np.isfinite(s.alt[i]) else 0.0
+                return float(lat[i]), float(lon[i]), alt
+    return None
+
+
+def resolve_declination(log) -> tuple[float, str]:
+    """Declination (rad) for a log and a sentence saying where it came from.
+
+    Order: ``meta["declination_rad"]``; a magnetic reference (``meta["heading_reference"] ==
+    "magnetic"``, e.g. BROAD) → 0 on purpose; position and date → WMM; otherwise 0 and the
+    heading stays magnetic (never a silent default location)."""
+    meta = log.meta
+    if meta.get("declination_rad") is not None and math.isfinite(float(meta["declination_rad"])):
+        d = float(meta["declination_rad"])
+        return d, f"declination {math.degrees(d):+.2f}° from the log metadata"
+    if meta.get("heading_reference") == "magnetic":
+        return 0.0, "reference heading is magnetic: heading kept magnetic (no declination)"
+    pos, day = _log_position(log), _log_date(meta)
+    if pos is not None and day is not None:
+        try:
+            from mponav.calibration.declination import declination
+        except ImportError:  # pragma: no cover - the calibration package is part of mponav
+            declination = None
+        if declination is not None:
+            d = float(declination(day, pos[0], pos[1], pos[2]))
+            return d, (
+                f"declination {math.degrees(d):+.2f}° from the geomagnetic model at "
+                f"{math.degrees(pos[0]):.4f}°, {math.degrees(pos[1]):.4f}° on {day.isoformat()}"
+            )
+    missing = "position" if pos is None else "date"
+    return 0.0, f"heading is magnetic: no {missing} in the log, so the declination is unknown"
+
+
+def stream_notes(log, params) -> list[str]:
+    notes = []
+    if log.mag is None or not len(log.mag) or not params.use_mag:
+        if log.gps is not None and params.use_course and log.gps.has_velocity:
+            notes.append("no magnetometer: heading from GPS course only while moving, gyro drift otherwise")
+        else:
+            notes.append("no magnetometer and no GPS course: heading unobservable (drifts with the gyro)")
+    if log.gps is None or not len(log.gps):
+        notes.append("no GPS: no acceleration compensation of the gravity reference, no course aid")
+    elif not log.gps.has_velocity:
+        notes.append("GPS without velocity: no acceleration compensation, no course aid")
+    skipped = log.meta.get("skipped_samples") or {}
+    for k, v in skipped.items():
+        if v:
+            notes.append(f"{v} non-finite {k} samples skipped")
+    return notes
+
+
+def prepare_run(params, log, mag_cal=None):
+    """Parameters completed for this log (declination) and the notes a user should see."""
+    if log.imu is None or len(log.imu) < 2:
+        raise MissingStreamError("an AHRS needs an IMU stream with at least 2 samples")
+    notes = stream_notes(log, params)
+    if math.isnan(params.declination_rad):
+        d, why = resolve_declination(log)
+        params = params.replace(declination_rad=d)
+        if log.mag is not None:
+            notes.append(why)
+    if log.mag is not None and params.use_mag and math.isnan(params.mag_ref_norm):
+        notes.append(
+            f"magnetic disturbance reference (norm, dip) learned from the first "
+            f"{params.mag_learn_samples} magnetometer samples (an undisturbed start is assumed)"
+        )
+    if mag_cal is not None:
+        notes.append(f"magnetometer calibration applied: {getattr(mag_cal, 'method', 'calibration')}")
+    return params, notes
+
+
+def progress_chunks(n: int, progress, desc: str = "", chunk: int = 20000):
+    """Index ranges for a batch kernel, with a tqdm bar (``progress=True``) or a callback."""
+    bounds = list(range(0, n, chunk)) + [n]
+    pairs = list(zip(bounds[:-1], bounds[1:]))
+    if not progress:
+        yield from pairs
+        return
+    if callable(progress):
+        for k0, k1 in pairs:
+            yield k0, k1
+            progress(k1 / n)
+        return
+    from tqdm import tqdm
+
+    with tqdm(total=n, desc=desc, unit="sample", unit_scale=True, leave=False) as bar:
+        for k0, k1 in pairs:
+            yield k0, k1
+            bar.update(k1 - k0)

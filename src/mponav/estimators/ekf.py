@@ -1,0 +1,296 @@
+"""Extended Kalman filter AHRS (the paper's baseline), multiplicative error state.
+
+Nominal state ``q_wxyz`` and gyro bias; error state and models from
+:mod:`mponav.models.ahrs`; everything that is not Kalman algebra (propagation, GPS
+acceleration compensation, magnetic disturbance checks, innovations) from
+:mod:`mponav.estimators.ahrs_core`, shared with the MPO.
+
+Kalman algebra: discrete propagation ``P ← Φ P Φᵀ + Q_d`` with ``Φ = I + F dt`` (exact,
+F² = 0) and ``Q_d`` the exact integral for constant ``C_nb`` over the step; updates in
+Joseph form with a linear solve (no explicit inverse of S); a soft χ² gate scales R by
+NIS/gate when the normalised innovation is too large.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from numba import njit
+
+from mponav.estimators import ahrs_core as core
+from mponav.estimators.ahrs_core import AhrsParams
+from mponav.estimators.base import Estimate
+from mponav.estimators.common import prepare_run, progress_chunks
+from mponav.models.ahrs import dcm_from_quat, inject_error
+
+__all__ = ["EkfAhrs", "ekf_step", "ekf_reference_run"]
+
+
+@njit(cache=True)
+def ekf_predict(P, C_nb, dt, p):
+    """``P ← Φ P Φᵀ + Q_d`` using the block structure of Φ = [[I, −C dt], [0, I]]."""
+    qa = p[core.P_ARW] ** 2
+    qb = p[core.P_BIAS_RW] ** 2
+    M = -C_nb * dt
+    A = P[0:3, 0:3].copy()
+    B = P[0:3, 3:6].copy()
+    D = P[3:6, 3:6].copy()
+    MD = M @ D
+    A2 = A + M @ B.T + B @ M.T + MD @ M.T
+    B2 = B + MD
+    for i in range(3):
+        A2[i, i] += qa * dt + qb * dt**3 / 3.0
+        D[i, i] += qb * dt
+    B2 += -C_nb * (qb * dt * dt / 2.0)
+    P[0:3, 0:3] = 0.5 * (A2 + A2.T)
+    P[0:3, 3:6] = B2
+    P[3:6, 0:3] = B2.T
+    P[3:6, 3:6] = D
+
+
+@njit(cache=True)
+def kf_update(P, nu, H, r, gate):
+    """Kalman update with isotropic measurement variance ``r`` (Joseph form).
+
+    Returns ``(dx, gated)``; P is updated in place."""
+    m = nu.shape[0]
+    PHt = P @ H.T
+    S = H @ PHt
+    for i in range(m):
+        S[i, i] += r
+    nis = nu @ np.linalg.solve(S, nu)
+    scale = core.gate_scale(nis, gate)
+    if scale > 1.0:
+        for i in range(m):
+            S[i, i] += r * (scale - 1.0)
+    K = np.linalg.solve(S, PHt.T).T  # S symmetric: K = P Hᵀ S⁻¹
+    dx = K @ nu
+    IKH = np.eye(6) - K @ H
+    P2 = IKH @ P @ IKH.T + (r * scale) * (K @ K.T)
+    P[:, :] = 0.5 * (P2 + P2.T)
+    return dx, scale > 1.0
+
+
+@njit(cache=True)
+def _apply(s, dx):
+    q, b = inject_error(s[core.S_Q : core.S_Q + 4].copy(), s[core.S_B : core.S_B + 3].copy(), dx)
+    s[core.S_Q : core.S_Q + 4] = q
+    s[core.S_B : core.S_B + 3] = b
+    return dcm_from_quat(q)
+
+
+@njit(cache=True)
+def _heading_reset(s, P, nu, r):
+    core.yaw_reset(s, nu)
+    P[2, :] = 0.0
+    P[:, 2] = 0.0
+    P[2, 2] = r
+
+
+@njit(cache=True)
+def ekf_init(s, P, p, t, gyr, acc, mags, gps):
+    core.core_init(s, p, t, acc, mags, mags.shape[0])
+    s[core.S_GYR : core.S_GYR + 3] = gyr
+    P[:, :] = 0.0
+    yaw_sig = p[core.P_P0_YAW] if s[core.S_YAW_OK] > 0 else math.pi
+    for i in range(2):
+        P[i, i] = p[core.P_P0_TILT] ** 2
+    P[2, 2] = yaw_sig**2
+    for i in range(3, 6):
+        P[i, i] = p[core.P_P0_BIAS] ** 2
+    C = dcm_from_quat(s[core.S_Q : core.S_Q + 4])
+    for i in range(gps.shape[0]):
+        core.core_gps_fix(s, gps[i, 0], gps[i, 1:4], C)
+
+
+@njit(cache=True)
+def ekf_step(s, P, p, t, gyr, acc, mags, gps):
+    """One IMU sample with the magnetometer and GPS rows that arrived since the last one.
+
+    ``mags`` (M, 3); ``gps`` (G, 6) rows ``t, vn, ve, vd, course, speed``."""
+    if s[core.S_INIT] == 0.0:
+        ekf_init(s, P, p, t, gyr, acc, mags, gps)
+        return
+    dt, C = core.core_propagate(s, t, gyr)
+    ekf_predict(P, C, dt, p)
+    for i in range(gps.shape[0]):
+        core.core_gps_fix(s, gps[i, 0], gps[i, 1:4], C)
+        if core.course_ok(s, p, gps[i, 5]):
+            nu, H, r, _ = core.course_meas(s, p, t, C, gps[i, 4])
+            if s[core.S_YAW_OK] == 0.0:
+                _heading_reset(s, P, nu, r)
+                C = dcm_from_quat(s[core.S_Q : core.S_Q + 4])
+                continue
+            dx, gated = kf_update(P, np.array([nu]), H, r, p[core.P_GATE_HEADING])
+            s[core.S_N_COURSE] += 1.0
+            s[core.S_N_COURSE_GATED] += 1.0 if gated else 0.0
+            C = _apply(s, dx)
+    if core.core_acc_ready(s, p, acc):
+        nu, H, r, _ = core.gravity_innovation(s, p, t, C)
+        dx, gated = kf_update(P, nu, H, r, p[core.P_GATE_ACC])
+        s[core.S_N_ACC] += 1.0
+        s[core.S_N_ACC_GATED] += 1.0 if gated else 0.0
+        C = _apply(s, dx)
+    if p[core.P_USE_MAG] > 0.0:
+        for i in range(mags.shape[0]):
+            ok, nu, H, r, _ = core.mag_innovation(s, p, t, C, mags[i])
+            if not ok:
+                continue
+            if s[core.S_YAW_OK] == 0.0:
+                _heading_reset(s, P, nu, r)
+                C = dcm_from_quat(s[core.S_Q : core.S_Q + 4])
+                continue
+            dx, gated = kf_update(P, np.array([nu]), H, r, p[core.P_GATE_HEADING])
+            s[core.S_N_MAG] += 1.0
+            s[core.S_N_MAG_GATED] += 1.0 if gated else 0.0
+            C = _apply(s, dx)
+
+
+@njit(cache=True)
+def ekf_run_kernel(s, P, p, t, gyr, acc, mag, mag_hi, gps, gps_hi, k0, k1, q_out, b_out, pd_out):
+    for k in range(k0, k1):
+        m_lo = mag_hi[k - 1] if k > 0 else 0
+        g_lo = gps_hi[k - 1] if k > 0 else 0
+        ekf_step(s, P, p, t[k], gyr[k], acc[k], mag[m_lo : mag_hi[k]], gps[g_lo : gps_hi[k]])
+        q_out[k] = s[core.S_Q : core.S_Q + 4]
+        b_out[k] = s[core.S_B : core.S_B + 3]
+        for i in range(6):
+            pd_out[k, i] = P[i, i]
+
+
+class EkfAhrs:
+    """EKF AHRS.  Streaming: ``reset()`` then ``step(...)`` per IMU sample; batch: ``run(log)``."""
+
+    name = "ekf"
+
+    def __init__(self, params: AhrsParams | None = None):
+        self.params = params if params is not None else AhrsParams()
+        self.reset()
+
+    @classmethod
+    def from_options(cls, **kw) -> "EkfAhrs":
+        return cls(AhrsParams().replace(**kw))
+
+    def reset(self) -> None:
+        self.state = core.new_state()
+        self.P = np.zeros((6, 6))
+        self._p = self.params.to_array()
+
+    def get_state(self):
+        return self.state.copy(), self.P.copy()
+
+    def set_state(self, saved) -> None:
+        self.state, self.P = saved[0].copy(), saved[1].copy()
+
+    def step(self, t: float, gyr_b, acc_b, mag_b=None, gps=None) -> np.ndarray:
+        """One IMU sample (rad/s, m/s²); ``mag_b`` (3,) or (M, 3) samples that arrived since
+        the previous IMU sample; ``gps`` rows ``(t, vn, ve, vd)`` likewise.  Returns ``q_wxyz``."""
+        mags = np.zeros((0, 3)) if mag_b is None else np.atleast_2d(np.asarray(mag_b, float))
+        ekf_step(self.state, self.P, self._p, float(t), np.asarray(gyr_b, float),
+                 np.asarray(acc_b, float), np.ascontiguousarray(mags), _gps_rows(gps))
+        return self.state[core.S_Q : core.S_Q + 4].copy()
+
+    def run(self, log, *, progress=False, mag_cal=None) -> Estimate:
+        params, notes = prepare_run(self.params, log, mag_cal)
+        self.params_used = params
+        p = params.to_array()
+        arrays = core.stream_arrays(log if mag_cal is None else mag_cal.apply_log(log))
+        t = arrays[0]
+        n = len(t)
+        q_out, b_out, pd_out = np.empty((n, 4)), np.empty((n, 3)), np.empty((n, 6))
+        s, P = core.new_state(), np.zeros((6, 6))
+        t0 = time.perf_counter()
+        for k0, k1 in progress_chunks(n, progress, desc="ekf"):
+            ekf_run_kernel(s, P, p, *arrays, k0, k1, q_out, b_out, pd_out)
+        runtime = time.perf_counter() - t0
+        self.state, self.P, self._p = s, P, p
+        return Estimate(
+            "ekf", t, q_out, runtime,
+            extra={"gyro_bias_b": b_out, "P_diag": pd_out},
+            info={"notes": notes, "counts": core.counters(s)},
+        )
+
+
+def _gps_rows(gps) -> np.ndarray:
+    """Streaming GPS input ``(t, vn, ve, vd)`` rows → kernel rows with course and speed."""
+    if gps is None:
+        return np.zeros((0, 6))
+    g = np.atleast_2d(np.asarray(gps, dtype=float))
+    if g.shape[1] != 4:
+        raise ValueError(f"gps rows must be (t, vn, ve, vd), got shape {g.shape}")
+    return np.ascontiguousarray(
+        np.column_stack([g, np.arctan2(g[:, 2], g[:, 1]), np.hypot(g[:, 1], g[:, 2])])
+    )
+
+
+# ---- plain NumPy reference ---------------------------------------------------------------
+def ekf_reference_run(log, params: AhrsParams | None = None) -> np.ndarray:
+    """The same filter written with dense NumPy algebra (``Φ P Φᵀ + Q_d`` with explicit
+    matrices, ``K = P Hᵀ S⁻¹`` by ``numpy.linalg.solve``) and the shared core run as plain
+    Python (``.py_func``).  Slow; the tests compare the compiled kernel against it."""
+    from mponav.models import ahrs as m
+
+    params = params or AhrsParams()
+    p = params.to_array()
+    t, gyr, acc, mag, mag_hi, gps, gps_hi = core.stream_arrays(log)
+    s = core.new_state()
+    P = np.zeros((6, 6))
+    out = np.empty((len(t), 4))
+    qa, qb = p[core.P_ARW] ** 2, p[core.P_BIAS_RW] ** 2
+
+    def update(nu, H, r, gate):
+        S = H @ P @ H.T + r * np.eye(len(nu))
+        nis = float(nu @ np.linalg.solve(S, nu))
+        scale = 1.0 if nis <= gate else nis / gate
+        S = H @ P @ H.T + r * scale * np.eye(len(nu))
+        K = np.linalg.solve(S, H @ P).T
+        IKH = np.eye(6) - K @ H
+        P2 = IKH @ P @ IKH.T + r * scale * K @ K.T
+        P[:] = 0.5 * (P2 + P2.T)
+        q, b = m.inject_error.py_func(s[0:4].copy(), s[4:7].copy(), K @ nu)
+        s[0:4], s[4:7] = q, b
+        return m.dcm_from_quat.py_func(q), scale > 1.0
+
+    for k in range(len(t)):
+        mags = mag[(mag_hi[k - 1] if k else 0) : mag_hi[k]]
+        rows = gps[(gps_hi[k - 1] if k else 0) : gps_hi[k]]
+        if s[core.S_INIT] == 0.0:
+            ekf_init.py_func(s, P, p, t[k], gyr[k], acc[k], mags, rows)
+            out[k] = s[0:4]
+            continue
+        dt, C = core.core_propagate.py_func(s, t[k], gyr[k])
+        Phi = np.eye(6)
+        Phi[0:3, 3:6] = -C * dt
+        Qd = np.zeros((6, 6))
+        Qd[0:3, 0:3] = (qa * dt + qb * dt**3 / 3) * np.eye(3)
+        Qd[0:3, 3:6] = -C * qb * dt**2 / 2
+        Qd[3:6, 0:3] = Qd[0:3, 3:6].T
+        Qd[3:6, 3:6] = qb * dt * np.eye(3)
+        P[:] = Phi @ P @ Phi.T + Qd
+        P[:] = 0.5 * (P + P.T)
+        for row in rows:
+            core.core_gps_fix.py_func(s, row[0], row[1:4], C)
+            if core.course_ok.py_func(s, p, row[5]):
+                nu, H, r, _ = core.course_meas.py_func(s, p, t[k], C, row[4])
+                if s[core.S_YAW_OK] == 0.0:
+                    _heading_reset.py_func(s, P, nu, r)
+                    C = m.dcm_from_quat.py_func(s[0:4])
+                    continue
+                C, _ = update(np.array([nu]), H, r, p[core.P_GATE_HEADING])
+        if core.core_acc_ready.py_func(s, p, acc[k]):
+            nu, H, r, _ = core.gravity_innovation.py_func(s, p, t[k], C)
+            C, _ = update(nu, H, r, p[core.P_GATE_ACC])
+        if p[core.P_USE_MAG] > 0.0:
+            for mb in mags:
+                ok, nu, H, r, _ = core.mag_innovation.py_func(s, p, t[k], C, mb)
+                if not ok:
+                    continue
+                if s[core.S_YAW_OK] == 0.0:
+                    _heading_reset.py_func(s, P, nu, r)
+                    C = m.dcm_from_quat.py_func(s[0:4])
+                    continue
+                C, _ = update(np.array([nu]), H, r, p[core.P_GATE_HEADING])
+        out[k] = s[0:4]
+    return out
