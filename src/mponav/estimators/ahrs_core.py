@@ -20,6 +20,7 @@ from numba import njit
 from mponav.errors import ConfigError
 from mponav.models.ahrs import (
     dcm_from_quat,
+    inject_error,
     gravity_measurement,
     initial_attitude,
     mag_heading_innovation,
@@ -59,7 +60,9 @@ S_N_MAG_GATED = 39
 S_N_COURSE = 40
 S_N_COURSE_GATED = 41
 S_N_GPS_STALE = 42
-STATE_SIZE = 44
+S_GYR_SUM = 43  # 3, gyro samples summed over the gravity-update block (for the ZARU)
+S_N_ZARU = 46
+STATE_SIZE = 48
 
 COUNTERS = {
     "gravity_updates": S_N_ACC,
@@ -69,6 +72,7 @@ COUNTERS = {
     "mag_gated": S_N_MAG_GATED,
     "course_updates": S_N_COURSE,
     "course_gated": S_N_COURSE_GATED,
+    "zero_rate_updates": S_N_ZARU,
 }
 
 # ---- parameter slots ---------------------------------------------------------------------
@@ -97,7 +101,10 @@ P_MAG_REF_NORM = 21
 P_MAG_REF_DIP = 22
 P_MAG_LEARN_N = 23
 P_USE_MAG = 24
-PARAM_SIZE = 25
+P_USE_ZARU = 25
+P_REST_SPEED = 26
+P_ZARU_SIG_MIN = 27
+PARAM_SIZE = 28
 
 ACC_COMP_MODES = {"off": 0, "body-velocity": 1, "gps-difference": 2}
 
@@ -115,32 +122,35 @@ class AhrsParams:
     gyro_bias_rw_rad_s_sqrt_s: float = math.radians(0.007) / math.sqrt(100.0) * 2.0
     #: std of one gravity measurement (averaged accelerometer), m/s²: vibration plus the
     #: part of the vehicle acceleration the compensation misses
-    acc_sigma_m_s2: float = 0.5
+    acc_sigma_m_s2: float = 0.3
     #: inflation of the gravity measurement std per m/s² of mismatch between ‖f_b‖ and ‖f_n‖
     acc_norm_adapt: float = 3.0
     #: accelerometer samples averaged into one gravity update
-    acc_update_every: int = 5
-    #: std of one magnetic heading measurement, rad
-    mag_heading_sigma_rad: float = math.radians(3.0)
+    acc_update_every: int = 2
+    #: std of one magnetic heading measurement, rad.  Large on purpose: an uncalibrated
+    #: magnetometer on a vehicle is off by up to tens of degrees, heading-dependent
+    #: (hard/soft iron); with a calibration (``--mag-cal``) it can be lowered
+    mag_heading_sigma_rad: float = math.radians(20.0)
     #: std of one GPS course measurement, rad (sideslip and crab included)
-    course_sigma_rad: float = math.radians(2.0)
+    course_sigma_rad: float = math.radians(1.0)
     #: GPS course is used only above this horizontal speed, m/s
     course_min_speed_m_s: float = 5.0
     #: normalised-innovation gates (χ²); above it the measurement is down-weighted by gate/NIS
     gate_acc_chi2: float = 16.3  # 3 dof, 99.9 %
-    gate_heading_chi2: float = 10.8  # 1 dof, 99.9 %
+    gate_heading_chi2: float = 50.0  # 1 dof, ~7σ: a heading outlier, not a calibration error
     #: magnetic declination, rad (true = magnetic + declination); NaN = not known
     declination_rad: float = float("nan")
     #: a magnetometer sample whose norm departs from the reference by more than this
     #: fraction, or whose dip departs by more than ``mag_dip_tol_rad``, is skipped
-    mag_norm_tol: float = 0.10
-    mag_dip_tol_rad: float = math.radians(5.0)
+    mag_norm_tol: float = 0.25
+    mag_dip_tol_rad: float = math.radians(10.0)
     #: reference field norm (log's unit) and dip (rad); NaN = learned from the first samples
     mag_ref_norm: float = float("nan")
     mag_ref_dip_rad: float = float("nan")
     mag_learn_samples: int = 50
     #: True: the magnetometer corrects heading only (its tilt coupling through the dip is
-    #: dropped from H), as VQF and Fusion do; False: the exact Jacobian
+    #: dropped from H and the tilt rows of its gain are zeroed), as VQF and Fusion do;
+    #: False: the exact Jacobian and the full gain
     mag_heading_only: bool = True
     #: vehicle-acceleration compensation of the gravity measurement from GPS velocity:
     #: "body-velocity" (velocity fixed in body axes between fixes: cars, aircraft),
@@ -156,6 +166,12 @@ class AhrsParams:
     use_mag: bool = True
     #: GPS velocity older than this is not used for acceleration compensation, s
     gps_timeout_s: float = 2.5
+    #: zero-angular-rate update while GPS says the vehicle stands still (two consecutive
+    #: fixes slower than ``rest_speed_m_s``): the averaged gyro then measures the bias
+    use_zero_rate_update: bool = True
+    rest_speed_m_s: float = 0.2
+    #: floor on the zero-rate measurement std (engine vibration, wind), rad/s
+    zero_rate_sigma_min_rad_s: float = math.radians(0.01)
 
     def __post_init__(self):
         if self.acc_compensation not in ACC_COMP_MODES:
@@ -203,6 +219,9 @@ class AhrsParams:
         p[P_MAG_REF_DIP] = self.mag_ref_dip_rad
         p[P_MAG_LEARN_N] = self.mag_learn_samples
         p[P_USE_MAG] = float(self.use_mag)
+        p[P_USE_ZARU] = float(self.use_zero_rate_update)
+        p[P_REST_SPEED] = self.rest_speed_m_s
+        p[P_ZARU_SIG_MIN] = self.zero_rate_sigma_min_rad_s
         return p
 
 
@@ -218,8 +237,9 @@ def new_state() -> np.ndarray:
 
 # ---- shared kernels ----------------------------------------------------------------------
 @njit(cache=True)
-def core_init(s, p, t, acc_b, mags, n_mag):
+def core_init(s, p, t, gyr_b, acc_b, mags, gps):
     """Initialise from this sample's accelerometer and the first magnetometer sample."""
+    n_mag = mags.shape[0]
     has_mag = n_mag > 0 and p[P_USE_MAG] > 0.0
     m0 = mags[0] if n_mag > 0 else np.zeros(3)
     q = initial_attitude(acc_b, m0, has_mag, p[P_DECL])
@@ -232,6 +252,10 @@ def core_init(s, p, t, acc_b, mags, n_mag):
     s[S_MAG_NORM] = p[P_MAG_REF_NORM]
     s[S_MAG_DIP] = p[P_MAG_REF_DIP]
     s[S_MAG_NREF] = 0.0 if math.isnan(p[P_MAG_REF_NORM]) else 1e9
+    s[S_GYR : S_GYR + 3] = gyr_b
+    C = dcm_from_quat(q)
+    for i in range(gps.shape[0]):
+        core_gps_fix(s, gps[i, 0], gps[i, 1:4], C)
 
 
 @njit(cache=True)
@@ -289,15 +313,17 @@ def vehicle_acceleration_n(s, p, t, C_nb, omega_b):
 
 @njit(cache=True)
 def core_acc_ready(s, p, acc_b):
-    """Accumulate an accelerometer sample; True when a gravity update is due."""
+    """Accumulate an accelerometer (and the current gyro) sample; True when a gravity
+    update is due."""
     s[S_ACC_SUM : S_ACC_SUM + 3] += acc_b
+    s[S_GYR_SUM : S_GYR_SUM + 3] += s[S_GYR : S_GYR + 3]
     s[S_ACC_N] += 1.0
     return s[S_ACC_N] >= p[P_ACC_EVERY]
 
 
 @njit(cache=True)
 def gravity_innovation(s, p, t, C_nb):
-    """Averaged accelerometer minus its prediction: ``(ν (3), H (3×6), σ² per axis, dt)``."""
+    """Averaged accelerometer minus its prediction: ``(ν (3), H (3×6), σ² per axis, dt, f_n)``."""
     f_b = s[S_ACC_SUM : S_ACC_SUM + 3] / s[S_ACC_N]
     s[S_ACC_SUM : S_ACC_SUM + 3] = 0.0
     s[S_ACC_N] = 0.0
@@ -312,7 +338,7 @@ def gravity_innovation(s, p, t, C_nb):
         f_n[0] ** 2 + f_n[1] ** 2 + f_n[2] ** 2
     )
     sig = p[P_SIG_ACC] + p[P_ACC_ADAPT] * abs(mismatch)
-    return nu, H, sig * sig, dt
+    return nu, H, sig * sig, dt, f_n
 
 
 @njit(cache=True)
@@ -343,6 +369,35 @@ def mag_innovation(s, p, t, C_nb, mag_b):
 
 
 @njit(cache=True)
+def at_rest(s, p, t):
+    """GPS says the vehicle stands still: two recent consecutive fixes below the rest speed."""
+    if p[P_USE_ZARU] == 0.0 or t - s[S_T_FIX] > 1.5 or s[S_T_FIX] - s[S_T_FIX_PREV] > 1.5:
+        return False
+    v, w = s[S_VN_FIX : S_VN_FIX + 3], s[S_VN_PREV : S_VN_PREV + 3]
+    lim = p[P_REST_SPEED] ** 2
+    return v[0] ** 2 + v[1] ** 2 + v[2] ** 2 < lim and w[0] ** 2 + w[1] ** 2 + w[2] ** 2 < lim
+
+
+@njit(cache=True)
+def zero_rate_innovation(s, p, dt_block, n_block):
+    """Zero-angular-rate update: block-mean gyro minus the bias, ``H = [0, I]``.
+
+    Call after :func:`gravity_innovation` has closed the block (it keeps the gyro sum)."""
+    g = s[S_GYR_SUM : S_GYR_SUM + 3] / n_block
+    nu = g - s[S_B : S_B + 3]
+    H = np.zeros((3, 6))
+    for i in range(3):
+        H[i, 3 + i] = 1.0
+    sig = max(p[P_ARW] / math.sqrt(max(dt_block, 1e-9)), p[P_ZARU_SIG_MIN])
+    return nu, H, sig * sig
+
+
+@njit(cache=True)
+def end_block(s):
+    s[S_GYR_SUM : S_GYR_SUM + 3] = 0.0
+
+
+@njit(cache=True)
 def course_ok(s, p, speed):
     return p[P_USE_COURSE] > 0.0 and speed >= p[P_COURSE_MIN_SPEED]
 
@@ -360,6 +415,15 @@ def yaw_reset(s, nu):
     """First heading source after a start without one: jump the yaw instead of filtering."""
     s[S_Q : S_Q + 4] = rotate_yaw(s[S_Q : S_Q + 4].copy(), nu)
     s[S_YAW_OK] = 1.0
+
+
+@njit(cache=True)
+def apply_correction(s, dx):
+    """Inject an error-state correction into the nominal state; returns the new ``C_nb``."""
+    q, b = inject_error(s[S_Q : S_Q + 4].copy(), s[S_B : S_B + 3].copy(), dx)
+    s[S_Q : S_Q + 4] = q
+    s[S_B : S_B + 3] = b
+    return dcm_from_quat(q)
 
 
 @njit(cache=True)

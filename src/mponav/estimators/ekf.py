@@ -23,7 +23,7 @@ from mponav.estimators import ahrs_core as core
 from mponav.estimators.ahrs_core import AhrsParams
 from mponav.estimators.base import Estimate
 from mponav.estimators.common import prepare_run, progress_chunks
-from mponav.models.ahrs import dcm_from_quat, inject_error
+from mponav.models.ahrs import dcm_from_quat
 
 __all__ = ["EkfAhrs", "ekf_step", "ekf_reference_run"]
 
@@ -51,10 +51,12 @@ def ekf_predict(P, C_nb, dt, p):
 
 
 @njit(cache=True)
-def kf_update(P, nu, H, r, gate):
+def kf_update(P, nu, H, r, gate, heading_only=False):
     """Kalman update with isotropic measurement variance ``r`` (Joseph form).
 
-    Returns ``(dx, gated)``; P is updated in place."""
+    ``heading_only`` zeroes the gain rows of the tilt errors (ε_n,x, ε_n,y): a heading
+    measurement then cannot pull roll and pitch through the covariance's cross terms (the
+    Joseph form keeps P right for such a sub-optimal gain).  Returns ``(dx, gated)``."""
     m = nu.shape[0]
     PHt = P @ H.T
     S = H @ PHt
@@ -66,19 +68,13 @@ def kf_update(P, nu, H, r, gate):
         for i in range(m):
             S[i, i] += r * (scale - 1.0)
     K = np.linalg.solve(S, PHt.T).T  # S symmetric: K = P Hᵀ S⁻¹
+    if heading_only:
+        K[0:2, :] = 0.0
     dx = K @ nu
     IKH = np.eye(6) - K @ H
     P2 = IKH @ P @ IKH.T + (r * scale) * (K @ K.T)
     P[:, :] = 0.5 * (P2 + P2.T)
     return dx, scale > 1.0
-
-
-@njit(cache=True)
-def _apply(s, dx):
-    q, b = inject_error(s[core.S_Q : core.S_Q + 4].copy(), s[core.S_B : core.S_B + 3].copy(), dx)
-    s[core.S_Q : core.S_Q + 4] = q
-    s[core.S_B : core.S_B + 3] = b
-    return dcm_from_quat(q)
 
 
 @njit(cache=True)
@@ -91,8 +87,7 @@ def _heading_reset(s, P, nu, r):
 
 @njit(cache=True)
 def ekf_init(s, P, p, t, gyr, acc, mags, gps):
-    core.core_init(s, p, t, acc, mags, mags.shape[0])
-    s[core.S_GYR : core.S_GYR + 3] = gyr
+    core.core_init(s, p, t, gyr, acc, mags, gps)
     P[:, :] = 0.0
     yaw_sig = p[core.P_P0_YAW] if s[core.S_YAW_OK] > 0 else math.pi
     for i in range(2):
@@ -100,9 +95,6 @@ def ekf_init(s, P, p, t, gyr, acc, mags, gps):
     P[2, 2] = yaw_sig**2
     for i in range(3, 6):
         P[i, i] = p[core.P_P0_BIAS] ** 2
-    C = dcm_from_quat(s[core.S_Q : core.S_Q + 4])
-    for i in range(gps.shape[0]):
-        core.core_gps_fix(s, gps[i, 0], gps[i, 1:4], C)
 
 
 @njit(cache=True)
@@ -126,13 +118,20 @@ def ekf_step(s, P, p, t, gyr, acc, mags, gps):
             dx, gated = kf_update(P, np.array([nu]), H, r, p[core.P_GATE_HEADING])
             s[core.S_N_COURSE] += 1.0
             s[core.S_N_COURSE_GATED] += 1.0 if gated else 0.0
-            C = _apply(s, dx)
+            C = core.apply_correction(s, dx)
     if core.core_acc_ready(s, p, acc):
-        nu, H, r, _ = core.gravity_innovation(s, p, t, C)
+        n_block = s[core.S_ACC_N]
+        nu, H, r, dta, _ = core.gravity_innovation(s, p, t, C)
         dx, gated = kf_update(P, nu, H, r, p[core.P_GATE_ACC])
         s[core.S_N_ACC] += 1.0
         s[core.S_N_ACC_GATED] += 1.0 if gated else 0.0
-        C = _apply(s, dx)
+        C = core.apply_correction(s, dx)
+        if core.at_rest(s, p, t):
+            nu, H, r = core.zero_rate_innovation(s, p, dta, n_block)
+            dx, _ = kf_update(P, nu, H, r, 1e300)
+            s[core.S_N_ZARU] += 1.0
+            C = core.apply_correction(s, dx)
+        core.end_block(s)
     if p[core.P_USE_MAG] > 0.0:
         for i in range(mags.shape[0]):
             ok, nu, H, r, _ = core.mag_innovation(s, p, t, C, mags[i])
@@ -142,10 +141,11 @@ def ekf_step(s, P, p, t, gyr, acc, mags, gps):
                 _heading_reset(s, P, nu, r)
                 C = dcm_from_quat(s[core.S_Q : core.S_Q + 4])
                 continue
-            dx, gated = kf_update(P, np.array([nu]), H, r, p[core.P_GATE_HEADING])
+            dx, gated = kf_update(P, np.array([nu]), H, r, p[core.P_GATE_HEADING],
+                                  p[core.P_MAG_HEADING_ONLY] > 0.0)
             s[core.S_N_MAG] += 1.0
             s[core.S_N_MAG_GATED] += 1.0 if gated else 0.0
-            C = _apply(s, dx)
+            C = core.apply_correction(s, dx)
 
 
 @njit(cache=True)
@@ -240,12 +240,14 @@ def ekf_reference_run(log, params: AhrsParams | None = None) -> np.ndarray:
     out = np.empty((len(t), 4))
     qa, qb = p[core.P_ARW] ** 2, p[core.P_BIAS_RW] ** 2
 
-    def update(nu, H, r, gate):
+    def update(nu, H, r, gate, heading_only=False):
         S = H @ P @ H.T + r * np.eye(len(nu))
         nis = float(nu @ np.linalg.solve(S, nu))
         scale = 1.0 if nis <= gate else nis / gate
         S = H @ P @ H.T + r * scale * np.eye(len(nu))
         K = np.linalg.solve(S, H @ P).T
+        if heading_only:
+            K[0:2] = 0.0
         IKH = np.eye(6) - K @ H
         P2 = IKH @ P @ IKH.T + r * scale * K @ K.T
         P[:] = 0.5 * (P2 + P2.T)
@@ -280,8 +282,13 @@ def ekf_reference_run(log, params: AhrsParams | None = None) -> np.ndarray:
                     continue
                 C, _ = update(np.array([nu]), H, r, p[core.P_GATE_HEADING])
         if core.core_acc_ready.py_func(s, p, acc[k]):
-            nu, H, r, _ = core.gravity_innovation.py_func(s, p, t[k], C)
+            n_block = s[core.S_ACC_N]
+            nu, H, r, dta, _ = core.gravity_innovation.py_func(s, p, t[k], C)
             C, _ = update(nu, H, r, p[core.P_GATE_ACC])
+            if core.at_rest.py_func(s, p, t[k]):
+                nu, H, r = core.zero_rate_innovation.py_func(s, p, dta, n_block)
+                C, _ = update(nu, H, r, 1e300)
+            core.end_block.py_func(s)
         if p[core.P_USE_MAG] > 0.0:
             for mb in mags:
                 ok, nu, H, r, _ = core.mag_innovation.py_func(s, p, t[k], C, mb)
@@ -291,6 +298,6 @@ def ekf_reference_run(log, params: AhrsParams | None = None) -> np.ndarray:
                     _heading_reset.py_func(s, P, nu, r)
                     C = m.dcm_from_quat.py_func(s[0:4])
                     continue
-                C, _ = update(np.array([nu]), H, r, p[core.P_GATE_HEADING])
+                C, _ = update(np.array([nu]), H, r, p[core.P_GATE_HEADING], p[core.P_MAG_HEADING_ONLY] > 0.0)
         out[k] = s[0:4]
     return out

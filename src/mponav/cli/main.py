@@ -1,0 +1,543 @@
+"""The ``mponav`` command line: parse → read → run → evaluate → report; no algorithm here.
+
+Subcommands (``mponav <command> --help`` for each)::
+
+    mponav demo [--out DIR] [--seed N]
+    mponav simulate {car,flight} --out DIR [--seed N] [--duration S] [--gps-outage T0:T1 ...]
+    mponav run LOG --method ekf --out FILE.csv [--format F] [--mag-cal CAL.json]
+    mponav compare LOG --methods ekf,mpo [--json FILE] [--plot DIR] [--skip S] [--format F]
+    mponav convert IN OUT [--format F]
+
+Output: results (tables) go to stdout; notes, progress bars and "wrote ..." lines go to
+stderr, and ``-q`` silences them.  Errors: every :class:`~mponav.errors.MponavError` and
+OSError becomes one line ``mponav: error: <message>`` and exit status 2 (argparse usage
+errors too); Ctrl-C exits 130; an unexpected exception prints one line and exit status 1
+(``--debug`` shows the traceback instead).
+
+Adding a subcommand: write ``_add_<name>(parser)`` (its arguments) and
+``_cmd_<name>(args, ui) -> int`` (the work), and add one :class:`Command` to ``COMMANDS``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+import warnings
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from mponav._version import __version__
+from mponav.errors import ConfigError, MissingStreamError, MponavError
+
+__all__ = ["main", "build_parser", "Command", "COMMANDS", "Ui"]
+
+PROG = "mponav"
+
+#: Seeds and lengths of the demo's two simulated runs (fixed so the demo is reproducible).
+# the full-length scenarios with the fixed seeds the acceptance figures are quoted on
+DEMO_SCENARIOS = {"car": {"seed": 0, "duration_s": 300.0}, "flight": {"seed": 0, "duration_s": 300.0}}
+
+
+# ---- console -----------------------------------------------------------------------------
+
+class Ui:
+    """Where the command's messages go: results to stdout, the rest to stderr."""
+
+    def __init__(self, *, quiet: bool = False, stdout=None, stderr=None):
+        self.quiet = quiet
+        self.out = stdout or sys.stdout
+        self.err = stderr or sys.stderr
+
+    def result(self, text: str = "") -> None:
+        print(text, file=self.out, flush=True)
+
+    def info(self, text: str) -> None:
+        if not self.quiet:
+            print(text, file=self.err, flush=True)
+
+    def note(self, text: str) -> None:
+        self.info(f"note: {text}")
+
+    def progress(self, desc: str, total: int):
+        """A callable(done_fraction) that drives a tqdm bar on stderr, or None (quiet or
+        stderr not a terminal); close it with ``.close()`` when given."""
+        if self.quiet or not getattr(self.err, "isatty", lambda: False)():
+            return None
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, desc=desc, unit="sample", unit_scale=True, file=self.err,
+                   leave=False, dynamic_ncols=True)
+
+        def update(fraction: float) -> None:
+            n = round(min(max(float(fraction), 0.0), 1.0) * total)
+            if n > bar.n:
+                bar.update(n - bar.n)
+
+        update.close = bar.close  # type: ignore[attr-defined]
+        return update
+
+
+# ---- shared steps ------------------------------------------------------------------------
+
+def _methods_list(text: str) -> list[str]:
+    names = [m.strip() for m in text.split(",") if m.strip()]
+    if not names:
+        raise ConfigError("--methods: give at least one method name, e.g. --methods ekf,mpo")
+    return list(dict.fromkeys(names))  # keep order, drop repeats
+
+
+def _make_estimators(names: Sequence[str]) -> dict:
+    """Estimator instances by name; an unknown or unavailable name is a ConfigError that
+    lists the available ones (raised before any log is read)."""
+    from mponav.estimators import METHODS, available_methods, make_estimator
+
+    for name in names:
+        if name not in METHODS:
+            avail = available_methods()
+            listed = (", ".join(avail) if avail
+                      else f"none can be imported here (known: {', '.join(METHODS)})")
+            raise ConfigError(f"unknown method {name!r}; available: {listed}")
+    return {name: make_estimator(name) for name in names}
+
+
+def _read_log(path: str, fmt: str | None, opts=()):
+    p = Path(path)
+    if not p.exists():
+        raise MponavError(f"{path}: no such file or folder")
+    from mponav.io import read_log
+
+    return read_log(p, format=fmt, **dict(opts))
+
+
+def _load_mag_cal(path: str | None, log, ui: Ui):
+    """The ``--mag-cal`` file (:func:`mponav.calibration.load_calibration`), checked against
+    the log's magnetometer unit; None without the option."""
+    if path is None:
+        return None
+    from mponav.calibration import load_calibration
+
+    if log.mag is None:
+        ui.note(f"--mag-cal {path} has no effect: the log has no magnetometer")
+    return load_calibration(path, mag_unit=log.mag.unit if log.mag is not None else "uT")
+
+
+def _describe_log(log, path) -> str:
+    rate = log.imu_rate_hz
+    rate_txt = f" at {rate:.1f} Hz" if math.isfinite(rate) else ""
+    return (f"log {path}: {len(log.imu)} IMU samples{rate_txt}, {log.duration:.1f} s; "
+            f"streams: {', '.join(log.streams())}")
+
+
+def _print_log_notes(log, ui: Ui) -> list[str]:
+    """Before running: what the missing streams cost and how many samples the reader skipped."""
+    from mponav.evaluation.report import skipped_notes, stream_notes
+
+    notes = stream_notes(log) + skipped_notes(log)
+    notes += _new_notes([str(n) for n in log.meta.get("notes") or []], notes)
+    for n in notes:
+        ui.note(n)
+    return notes
+
+
+def _run_one(name: str, estimator, log, ui: Ui, mag_cal, printed: list[str]):
+    """Run one estimator with a progress bar; print its own notes not already said."""
+    bar = ui.progress(name, len(log.imu))
+    t0 = time.perf_counter()
+    try:
+        # Warnings become one note line per kind (not a multi-line Python warning each).
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            est = estimator.run(log, progress=bar or False, mag_cal=mag_cal)
+    finally:
+        if bar is not None:
+            bar.close()
+    if math.isnan(est.runtime_s):  # the estimator did not time itself
+        est.runtime_s = time.perf_counter() - t0
+    own = _new_notes([str(n) for n in (est.info or {}).get("notes", [])], printed)
+    own += _warning_notes(caught)
+    for n in own:
+        ui.note(f"{name}: {n}")
+    printed.extend(own)
+    return est
+
+
+def _warning_notes(caught) -> list[str]:
+    """One line per warning category: the first message and how many more there were."""
+    by_kind: dict[str, list[str]] = {}
+    for w in caught:
+        by_kind.setdefault(w.category.__name__, []).append(_one_line(w.message))
+    out = []
+    for kind, msgs in by_kind.items():
+        more = f" ({len(msgs) - 1} more like it)" if len(msgs) > 1 else ""
+        out.append(f"{kind}: {msgs[0]}{more}")
+    return out
+
+
+def _topic(note: str) -> str:
+    """What a note is about: a missing stream ("no gps", "no magnetometer"), skipped samples
+    ("non-finite"), else the note itself."""
+    text = note.lower()
+    if "non-finite" in text:
+        return "non-finite"
+    head = text.split(":", 1)[0]
+    if head.startswith("no mag"):  # "no magnetometer", "no mag.csv"
+        return "no magnetometer"
+    for t in ("no gps", "gps without velocity"):
+        if head.startswith(t):
+            return t
+    return text
+
+
+def _new_notes(own: list[str], printed: list[str]) -> list[str]:
+    """The estimator's notes on topics not printed yet (the log's missing streams and skipped
+    samples are said once, before running; two methods' identical notes once)."""
+    seen = {_topic(n) for n in printed}
+    out = []
+    for n in own:
+        if _topic(n) not in seen:
+            seen.add(_topic(n))
+            out.append(n)
+    return out
+
+
+def _write_estimate_csv(est, path) -> Path:
+    """CSV ``t,roll,pitch,yaw,qw,qx,qy,qz`` (s, degrees, body→NED), one row per sample."""
+    import numpy as np
+
+    from mponav.rotation import q_canonical
+
+    q = q_canonical(est.q_wxyz)
+    data = np.column_stack([est.t, np.degrees(est.euler()), q])
+    path = Path(path)
+    if path.parent != Path(""):
+        path.parent.mkdir(parents=True, exist_ok=True)
+    np.savetxt(path, data, delimiter=",", header="t,roll,pitch,yaw,qw,qx,qy,qz", comments="",
+               fmt=["%.6f"] + ["%.6f"] * 3 + ["%.9f"] * 4)
+    return path
+
+
+def _compare(log, log_label: str, estimators: dict, ui: Ui, *, mag_cal=None, skip_s=0.0,
+             json_path=None, plot_dir=None, title=None, broad_errors=False):
+    """Run every estimator on ``log``, print the table, write JSON/plots; returns the report."""
+    from mponav.evaluation.metrics import attitude_metrics
+    from mponav.evaluation.report import (
+        comparison_table,
+        quaternion_table,
+        report_dict,
+        write_json,
+    )
+
+    if log.reference is None:
+        raise MissingStreamError(
+            f"{log_label}: the log has no reference attitude, so there is nothing to compare "
+            "with (use 'mponav run' to only estimate)"
+        )
+    notes = _print_log_notes(log, ui)
+    results, estimates = {}, []
+    for name, estimator in estimators.items():
+        est = _run_one(name, estimator, log, ui, mag_cal, notes)
+        estimates.append(est)
+        results[name] = attitude_metrics(est, log.reference, skip_s=skip_s)
+    ui.result(comparison_table(results, title=title or f"{log_label} ({len(log.imu)} IMU samples)"))
+    if broad_errors:
+        ui.result(quaternion_table(results))
+    extra = {"skip_s": skip_s}
+    if "reference_kind" in log.meta:  # e.g. an autopilot's own estimate, not ground truth
+        extra["reference_kind"] = log.meta["reference_kind"]
+    report = report_dict(results, log=log_label, samples=len(log.imu), notes=notes, **extra)
+    written = []
+    if json_path is not None:
+        written.append(write_json(report, json_path))
+    if plot_dir is not None:
+        from mponav.plots import plot_comparison
+
+        written += plot_comparison(log.reference, estimates, plot_dir, title=title or log.name,
+                                   skip_s=skip_s)
+    for p in written:
+        ui.info(f"wrote {p}")
+    return report, written
+
+
+# ---- subcommands -------------------------------------------------------------------------
+
+def _outage(text: str) -> tuple[float, float]:
+    try:
+        t0, t1 = (float(x) for x in text.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected T0:T1 in seconds, got {text!r}") from None
+    if not (0 <= t0 < t1):
+        raise argparse.ArgumentTypeError(f"need 0 <= T0 < T1, got {text!r}")
+    return (t0, t1)
+
+
+def _nonneg_float(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (x >= 0 and x != float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
+    return x
+
+
+def _pos_float(text: str) -> float:
+    x = _nonneg_float(text)
+    if x == 0:
+        raise argparse.ArgumentTypeError("must be > 0")
+    return x
+
+
+def _reader_option(text: str) -> tuple[str, object]:
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip().isidentifier():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    try:
+        parsed = json.loads(value)  # numbers, true/false, lists, objects
+    except json.JSONDecodeError:
+        parsed = value  # a plain string
+    return key.strip(), parsed
+
+
+def _add_format(p):
+    p.add_argument("--format", "-f", dest="format", default=None, metavar="F",
+                   help="input format (default: detected from the file or folder)")
+    p.add_argument("--opt", type=_reader_option, action="append", default=[],
+                   metavar="KEY=VALUE",
+                   help="reader option, repeatable (e.g. --opt dot=1, --opt gps_rate_hz=1); "
+                        "VALUE is read as JSON when it parses, else as text")
+
+
+def _add_mag_cal(p):
+    p.add_argument("--mag-cal", metavar="CAL.json", default=None,
+                   help="magnetometer calibration file to apply")
+
+
+def _add_simulate(p):
+    p.add_argument("scenario", choices=["car", "flight"], help="which trajectory to simulate")
+    p.add_argument("--out", "-o", required=True, metavar="DIR", help="output folder (native log)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--duration", type=_pos_float, default=None, metavar="S",
+                   help="length in seconds (default: the scenario's)")
+    p.add_argument("--gps-outage", type=_outage, action="append", default=[], metavar="T0:T1",
+                   help="no GPS between T0 and T1 seconds (repeatable)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the log files already in DIR")
+
+
+def _cmd_simulate(args, ui: Ui) -> int:
+    from mponav.io import write_native
+    from mponav.sim import simulate
+
+    log = simulate(args.scenario, seed=args.seed, duration_s=args.duration,
+                   gps_outages=tuple(args.gps_outage))
+    out = write_native(log, args.out, overwrite=args.overwrite)
+    ui.info(_describe_log(log, f"{args.scenario} (seed {args.seed})"))
+    ui.info(f"wrote {out or args.out}")
+    return 0
+
+
+def _add_run(p):
+    p.add_argument("log", metavar="LOG", help="log file or folder")
+    p.add_argument("--method", "-m", required=True, help="estimator name (e.g. ekf, mpo)")
+    p.add_argument("--out", "-o", required=True, metavar="FILE.csv",
+                   help="output CSV: t,roll,pitch,yaw,qw,qx,qy,qz (degrees, body→NED)")
+    _add_format(p)
+    _add_mag_cal(p)
+
+
+def _cmd_run(args, ui: Ui) -> int:
+    estimators = _make_estimators([args.method])
+    log = _read_log(args.log, args.format, args.opt)
+    mag_cal = _load_mag_cal(args.mag_cal, log, ui)
+    ui.info(_describe_log(log, args.log))
+    notes = _print_log_notes(log, ui)
+    est = _run_one(args.method, estimators[args.method], log, ui, mag_cal, notes)
+    path = _write_estimate_csv(est, args.out)
+    ui.info(f"wrote {path}: {len(est.t)} rows, {args.method} ran in {est.runtime_s:.2f} s")
+    return 0
+
+
+def _add_compare(p):
+    p.add_argument("log", metavar="LOG", help="log file or folder with a reference attitude")
+    p.add_argument("--methods", "-m", required=True, type=_methods_list, metavar="M1[,M2,...]",
+                   help="comma-separated estimator names")
+    p.add_argument("--json", metavar="FILE", default=None, help="write the metrics as JSON")
+    p.add_argument("--plot", metavar="DIR", default=None, help="write PNG figures into DIR")
+    p.add_argument("--skip", type=_nonneg_float, default=0.0, metavar="S",
+                   help="leave the first S seconds out of the metrics (default 0)")
+    p.add_argument("--broad-errors", action="store_true",
+                   help="also print the quaternion errors of the BROAD protocol (total, "
+                        "heading, inclination RMSE)")
+    _add_format(p)
+    _add_mag_cal(p)
+
+
+def _cmd_compare(args, ui: Ui) -> int:
+    estimators = _make_estimators(args.methods)
+    log = _read_log(args.log, args.format, args.opt)
+    mag_cal = _load_mag_cal(args.mag_cal, log, ui)
+    ui.info(_describe_log(log, args.log))
+    _compare(log, str(args.log), estimators, ui, mag_cal=mag_cal, skip_s=args.skip,
+             json_path=args.json, plot_dir=args.plot, broad_errors=args.broad_errors)
+    return 0
+
+
+def _add_demo(p):
+    p.add_argument("--out", "-o", default="mponav-demo", metavar="DIR",
+                   help="output folder (default ./mponav-demo)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="random seed for both runs (default: fixed per scenario)")
+
+
+def _cmd_demo(args, ui: Ui) -> int:
+    from mponav.estimators import available_methods
+    from mponav.io import write_native
+    from mponav.sim import simulate
+
+    names = available_methods()
+    if not names:
+        raise ConfigError("no estimator can be imported here (see 'mponav compare --help')")
+    out = Path(args.out)
+    written = []
+    for scenario, cfg in DEMO_SCENARIOS.items():
+        seed = cfg["seed"] if args.seed is None else args.seed
+        ui.info(f"simulating the {scenario} scenario ({cfg['duration_s']:g} s, seed {seed})"
+                + (" (the first run on a machine also compiles the numba kernels: about half"
+                   " a minute)" if scenario == next(iter(DEMO_SCENARIOS)) else ""))
+        log = simulate(scenario, seed=seed, duration_s=cfg["duration_s"])
+        folder = out / scenario
+        write_native(log, folder / "log", overwrite=True)  # re-running the demo replaces it
+        written.append(folder / "log")
+        title = f"{scenario} (simulated, seed {seed}, {log.duration:.0f} s)"
+        _, w = _compare(log, str(folder / "log"), _make_estimators(names), ui,
+                        json_path=folder / "report.json", plot_dir=folder / "plots", title=title)
+        written += w
+        ui.result("")
+    ui.result(f"demo output in {out}/:")
+    for scenario in DEMO_SCENARIOS:
+        files = [p for p in written if Path(p).is_relative_to(out / scenario)]
+        ui.result(f"  {scenario}: " + ", ".join(str(Path(p).relative_to(out)) for p in files))
+    return 0
+
+
+def _add_convert(p):
+    p.add_argument("input", metavar="IN", help="log file or folder to read")
+    p.add_argument("output", metavar="OUT", help="output folder (native log)")
+    p.add_argument("--overwrite", action="store_true", help="replace the log files already in OUT")
+    _add_format(p)
+
+
+def _cmd_convert(args, ui: Ui) -> int:
+    from mponav.io import convert
+
+    if not Path(args.input).exists():
+        raise MponavError(f"{args.input}: no such file or folder")
+    out = convert(args.input, args.output, format=args.format, overwrite=args.overwrite,
+                  **dict(args.opt))
+    ui.info(f"wrote {out or args.output}")
+    return 0
+
+
+@dataclass(frozen=True)
+class Command:
+    """One subcommand: its help line, its arguments and its handler."""
+
+    help: str
+    add_arguments: Callable[[argparse.ArgumentParser], None]
+    handler: Callable[[argparse.Namespace, Ui], int]
+
+
+COMMANDS: dict[str, Command] = {
+    "demo": Command("simulate a car and a flight, compare every method (quick start)",
+                    _add_demo, _cmd_demo),
+    "simulate": Command("simulate a sensor log (native format)", _add_simulate, _cmd_simulate),
+    "run": Command("run one estimator on a log, write the attitude as CSV", _add_run, _cmd_run),
+    "compare": Command("compare estimators against the log's reference attitude",
+                       _add_compare, _cmd_compare),
+    "convert": Command("convert a log to the native format", _add_convert, _cmd_convert),
+}
+
+
+# ---- parser and entry point --------------------------------------------------------------
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors in the same form as every other mponav error."""
+
+    def error(self, message: str):
+        self.exit(2, f"{PROG}: error: {self.prog}: {message} (see --help)\n")
+
+
+def _common(p, *, suppress: bool):
+    # Subparsers use SUPPRESS so that an option given before the subcommand is kept.
+    d = argparse.SUPPRESS if suppress else False
+    p.add_argument("-q", "--quiet", action="store_true", default=d,
+                   help="no progress bars, notes or 'wrote ...' lines (results and errors stay)")
+    p.add_argument("--debug", action="store_true", default=d,
+                   help="show the traceback of an unexpected error")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog=PROG, description="Attitude and heading from MEMS IMU, magnetometer "
+                     "and GPS: Model Predictive Observer beside an EKF.")
+    parser.add_argument("--version", action="version", version=f"{PROG} {__version__}")
+    _common(parser, suppress=False)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for name, cmd in COMMANDS.items():
+        p = sub.add_parser(name, help=cmd.help, description=cmd.help)
+        _common(p, suppress=True)
+        cmd.add_arguments(p)
+        p.set_defaults(_handler=cmd.handler)
+    return parser
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def _os_message(exc: OSError) -> str:
+    if exc.filename is not None and exc.strerror:
+        return f"{exc.filename}: {exc.strerror}"
+    return str(exc)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit status (0 ok, 2 bad input, 130 interrupted)."""
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # --help, --version, usage errors
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
+    if getattr(args, "_handler", None) is None:
+        parser.print_help(sys.stderr)
+        return 2
+    ui = Ui(quiet=args.quiet)
+    err = sys.stderr
+    try:
+        return int(args._handler(args, ui) or 0)
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=err)
+        return 130
+    except MponavError as exc:
+        if args.debug:
+            raise
+        print(f"{PROG}: error: {_one_line(exc)}", file=err)
+        return 2
+    except OSError as exc:
+        if args.debug:
+            raise
+        print(f"{PROG}: error: {_one_line(_os_message(exc))}", file=err)
+        return 2
+    except Exception as exc:  # a bug: say so in one line, the traceback with --debug
+        if args.debug:
+            raise
+        print(f"{PROG}: error: unexpected {type(exc).__name__}: {_one_line(exc)} "
+              "(run with --debug for the traceback)", file=err)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,416 @@
+"""Model Predictive Observer AHRS (the paper's method).
+
+The same states, process model and measurements as the EKF (:mod:`mponav.models.ahrs`,
+:mod:`mponav.estimators.ahrs_core`); only the correction gain differs.  It comes from
+:func:`mponav.mpo.observer_gain` (continuous-time MPC of the dual system, Kautz basis with
+the dual-LQR poles) applied to the model linearised at the current estimate:
+``F = process_jacobian(C_nb)`` and the stacked ``H`` of the gravity, magnetic-heading and
+(while moving) GPS-course channels, with ``Q`` the process-noise density and
+``R_c = σ_d² Δt`` the continuous-time equivalent of each channel's discrete noise at its
+nominal sampling interval.  The observer ``x̂' = f(x̂) + L (y − h(x̂))`` is applied at each
+measurement of channel j as ``δx = L_j ν_j Δt_j`` (first-order sampling of the continuous
+correction; see :func:`mponav.mpo.discrete_gain`).  There is no covariance: the gain has
+no memory of the estimate's uncertainty.
+
+Gain schedule.  ``Q`` and ``R`` are isotropic, so with ``T = diag(I, C_nb)`` (body bias →
+NED) and the gravity channel rotated to NED, ``L(C) = T(C)⁻¹ L̃ M(C)`` where ``L̃`` depends
+only on ``f_n`` (the specific force in NED), on the heading rows (which depend on pitch
+and on the field's dip) and on which channels are active.  ``L̃`` is recomputed when one
+of these moves by more than a threshold (``recompute_angle_rad`` for directions,
+``recompute_norm_tol`` for ‖f_n‖) or a channel switches on/off; between recomputations the
+gain is exact for the current attitude.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+from numba import njit
+
+from mponav.errors import ConfigError
+from mponav.estimators import ahrs_core as core
+from mponav.estimators.ahrs_core import AhrsParams
+from mponav.estimators.base import Estimate
+from mponav.estimators.common import prepare_run, progress_chunks
+from mponav.models import ahrs as model
+
+__all__ = ["MpoParams", "MpoAhrs", "mpo_step", "nav_gain", "body_gain"]
+
+# gain-schedule state slots
+G_VALID = 0
+G_FN_USED = 1  # 3
+G_COURSE_USED = 4
+G_FN_NOW = 5  # 3
+G_COURSE_NOW = 6 + 2  # 1 (slot 8)
+G_HC_USED = 9  # course row tilt terms (2)
+G_HC_NOW = 11  # 2
+G_MN_NOW = 13  # 3, field in NED from the last accepted magnetometer sample
+G_N_RECOMPUTE = 16
+G_MAG_ON = 17  # 1 once a magnetometer update has happened (channel active)
+G_MAG_USED = 18
+G_REST_NOW = 19  # 1 while the zero-rate channel is active
+G_REST_USED = 20
+GAIN_STATE_SIZE = 22
+
+# schedule / sampling parameter slots
+M_ANGLE = 0
+M_NORM_TOL = 1
+M_DT_ACC = 2
+M_DT_MAG = 3
+M_DT_GPS = 4
+M_DT_CAP = 5
+MP_SIZE = 6
+
+N_CH = 8  # gain columns: gravity x/y/z (NED), magnetic heading, GPS course, zero rate x/y/z
+
+
+@dataclass(frozen=True)
+class MpoParams:
+    """MPO tuning.  ``ahrs`` is the same noise model the EKF uses."""
+
+    ahrs: AhrsParams = field(default_factory=AhrsParams)
+    #: prediction horizon Tp, s (the paper: 2 or 4 s)
+    horizon_s: float = 2.0
+    #: Kautz functions per output channel N (the paper: 5 or 10)
+    n_terms: int = 6
+    #: exponential data weighting, 1/s, with the LQR-consistent state weight Q + 2αP
+    #: (METHOD.md §6).  Without it (0) a 2 s horizon is far shorter than the observer's time
+    #: constants (tens of seconds), Ω is numerically singular and the gain collapses.
+    alpha: float = 1.0
+    #: recompute the gain when f_n or a heading row turns by more than this, rad
+    recompute_angle_rad: float = math.radians(5.0)
+    #: ... or when ‖f_n‖ changes by more than this fraction
+    recompute_norm_tol: float = 0.10
+    #: the correction interval of a channel is capped at this many nominal intervals
+    dt_cap_factor: float = 3.0
+
+    def __post_init__(self):
+        if not (math.isfinite(self.horizon_s) and self.horizon_s > 0):
+            raise ConfigError(f"horizon_s must be > 0, got {self.horizon_s!r}")
+        if int(self.n_terms) != self.n_terms or self.n_terms < 1:
+            raise ConfigError(f"n_terms must be an integer >= 1, got {self.n_terms!r}")
+        if self.alpha < 0:
+            raise ConfigError(f"alpha must be >= 0, got {self.alpha!r}")
+
+    @classmethod
+    def from_options(cls, **kw) -> "MpoParams":
+        own = {f.name for f in fields(cls)} - {"ahrs"}
+        mine = {k: v for k, v in kw.items() if k in own}
+        rest = {k: v for k, v in kw.items() if k not in own}
+        return cls(ahrs=AhrsParams().replace(**rest), **mine)
+
+    def replace(self, **kw) -> "MpoParams":
+        base = {f.name: getattr(self, f.name) for f in fields(self)}
+        ahrs_kw = {k: v for k, v in kw.items() if k not in base}
+        own = {k: v for k, v in kw.items() if k in base}
+        if ahrs_kw:
+            own["ahrs"] = self.ahrs.replace(**ahrs_kw)
+        return type(self)(**{**base, **own})
+
+
+# ---- kernels -----------------------------------------------------------------------------
+@njit(cache=True)
+def _angle_moved(a, b, angle):
+    na = math.sqrt(a[0] ** 2 + a[1] ** 2 + a[2] ** 2)
+    nb = math.sqrt(b[0] ** 2 + b[1] ** 2 + b[2] ** 2)
+    if na == 0.0 or nb == 0.0:
+        return True
+    return (a[0] * b[0] + a[1] * b[1] + a[2] * b[2]) / (na * nb) < math.cos(angle)
+
+
+@njit(cache=True)
+def mpo_needs_gain(s, gs, mp):
+    """True when the linearisation moved far enough from the one the gain was made for."""
+    if s[core.S_INIT] == 0.0:
+        return False
+    if (gs[G_VALID] == 0.0 or gs[G_COURSE_NOW] != gs[G_COURSE_USED]
+            or gs[G_MAG_ON] != gs[G_MAG_USED] or gs[G_REST_NOW] != gs[G_REST_USED]):
+        return True
+    fn, fu = gs[G_FN_NOW : G_FN_NOW + 3], gs[G_FN_USED : G_FN_USED + 3]
+    nn = math.sqrt(fn[0] ** 2 + fn[1] ** 2 + fn[2] ** 2)
+    nu = math.sqrt(fu[0] ** 2 + fu[1] ** 2 + fu[2] ** 2)
+    if abs(nn / nu - 1.0) > mp[M_NORM_TOL] or _angle_moved(fn, fu, mp[M_ANGLE]):
+        return True
+    tol = math.tan(mp[M_ANGLE])
+    for i in range(2):
+        if abs(gs[G_HC_NOW + i] - gs[G_HC_USED + i]) > tol:
+            return True
+    return False
+
+
+@njit(cache=True)
+def _correct(s, Lt, c0, m, nu_n, dt, weight, C):
+    """``δx = L_j ν_j Δt`` with the nav-frame gain ``L̃`` mapped to the current attitude."""
+    dxt = np.zeros(6)
+    for i in range(6):
+        for j in range(m):
+            dxt[i] += Lt[i, c0 + j] * nu_n[j]
+    dxt *= dt * weight
+    dx = dxt.copy()
+    dx[3:6] = C.T @ dxt[3:6]  # bias correction NED → body
+    return core.apply_correction(s, dx)
+
+
+@njit(cache=True)
+def _cap(dt, nominal, factor):
+    if not (dt <= factor * nominal):  # also catches inf / nan (first update)
+        return nominal
+    return dt
+
+
+@njit(cache=True)
+def mpo_init(s, gs, p, t, gyr, acc, mags, gps):
+    core.core_init(s, p, t, gyr, acc, mags, gps)
+    gs[G_FN_NOW : G_FN_NOW + 3] = 0.0
+    gs[G_FN_NOW + 2] = -p[core.P_G]
+
+
+@njit(cache=True)
+def mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps):
+    """One IMU sample; the same order of operations as :func:`ekf_step`."""
+    if s[core.S_INIT] == 0.0:
+        mpo_init(s, gs, p, t, gyr, acc, mags, gps)
+        return
+    dt, C = core.core_propagate(s, t, gyr)
+    for i in range(gps.shape[0]):
+        core.core_gps_fix(s, gps[i, 0], gps[i, 1:4], C)
+        active = core.course_ok(s, p, gps[i, 5])
+        gs[G_COURSE_NOW] = 1.0 if active else 0.0
+        if active:
+            nu, H, r, dtc = core.course_meas(s, p, t, C, gps[i, 4])
+            gs[G_HC_NOW] = H[0, 0]
+            gs[G_HC_NOW + 1] = H[0, 1]
+            if s[core.S_YAW_OK] == 0.0:
+                core.yaw_reset(s, nu)
+                C = model.dcm_from_quat(s[core.S_Q : core.S_Q + 4])
+                continue
+            scale = core.gate_scale(nu * nu / r, p[core.P_GATE_HEADING])
+            s[core.S_N_COURSE] += 1.0
+            s[core.S_N_COURSE_GATED] += 1.0 if scale > 1.0 else 0.0
+            C = _correct(s, Lt, 4, 1, np.array([nu]), _cap(dtc, mp[M_DT_GPS], mp[M_DT_CAP]), 1.0 / scale, C)
+    if core.core_acc_ready(s, p, acc):
+        n_block = s[core.S_ACC_N]
+        nu, H, r, dta, f_n = core.gravity_innovation(s, p, t, C)
+        gs[G_FN_NOW : G_FN_NOW + 3] = f_n
+        r_nom = p[core.P_SIG_ACC] ** 2
+        scale = core.gate_scale(nu @ nu / r, p[core.P_GATE_ACC])
+        s[core.S_N_ACC] += 1.0
+        s[core.S_N_ACC_GATED] += 1.0 if scale > 1.0 else 0.0
+        # adaptive R and the soft gate enter as a weight r_nom / (r · scale) on the gain
+        C = _correct(s, Lt, 0, 3, C @ nu, _cap(dta, mp[M_DT_ACC], mp[M_DT_CAP]), r_nom / (r * scale), C)
+        rest = core.at_rest(s, p, t)
+        gs[G_REST_NOW] = 1.0 if rest else 0.0
+        if rest and gs[G_REST_USED] > 0.0:  # the gain has the channel (else: next sample)
+            nu, H, r = core.zero_rate_innovation(s, p, dta, n_block)
+            s[core.S_N_ZARU] += 1.0
+            C = _correct(s, Lt, 5, 3, C @ nu, _cap(dta, mp[M_DT_ACC], mp[M_DT_CAP]), 1.0, C)
+        core.end_block(s)
+    if p[core.P_USE_MAG] > 0.0:
+        for i in range(mags.shape[0]):
+            ok, nu, H, r, dtm = core.mag_innovation(s, p, t, C, mags[i])
+            if not ok:
+                continue
+            gs[G_MN_NOW : G_MN_NOW + 3] = C @ mags[i]
+            if s[core.S_YAW_OK] == 0.0:
+                core.yaw_reset(s, nu)
+                C = model.dcm_from_quat(s[core.S_Q : core.S_Q + 4])
+                continue
+            scale = core.gate_scale(nu * nu / r, p[core.P_GATE_HEADING])
+            s[core.S_N_MAG] += 1.0
+            s[core.S_N_MAG_GATED] += 1.0 if scale > 1.0 else 0.0
+            C = _correct(s, Lt, 3, 1, np.array([nu]), _cap(dtm, mp[M_DT_MAG], mp[M_DT_CAP]), 1.0 / scale, C)
+
+
+@njit(cache=True)
+def mpo_run_kernel(s, gs, Lt, p, mp, t, gyr, acc, mag, mag_hi, gps, gps_hi, k0, k1, q_out, b_out):
+    """Run samples k0..k1-1; stop early (returning k) when sample k needs a new gain."""
+    for k in range(k0, k1):
+        if mpo_needs_gain(s, gs, mp):
+            return k
+        m_lo = mag_hi[k - 1] if k > 0 else 0
+        g_lo = gps_hi[k - 1] if k > 0 else 0
+        mpo_step(s, gs, Lt, p, mp, t[k], gyr[k], acc[k], mag[m_lo : mag_hi[k]], gps[g_lo : gps_hi[k]])
+        q_out[k] = s[core.S_Q : core.S_Q + 4]
+        b_out[k] = s[core.S_B : core.S_B + 3]
+    return k1
+
+
+# ---- gain --------------------------------------------------------------------------------
+def linearisation(C_nb, f_n, m_n=None, course_active=False, heading_only=True, rest=False):
+    """``F`` and the stacked ``H`` (rows: gravity x/y/z in body axes, magnetic heading,
+    GPS course, zero rate x/y/z) of the model at attitude ``C_nb``, from
+    :mod:`mponav.models.ahrs` and :mod:`mponav.estimators.ahrs_core`.
+
+    Returns ``(F, H, channels)`` where ``channels`` lists the gain columns used."""
+    F = model.process_jacobian(C_nb)
+    rows, chans = [model.gravity_measurement(C_nb, np.asarray(f_n, float))[1]], [0, 1, 2, 3]
+    # the heading row: from the field direction when one is known, else heading-only
+    m_b = C_nb.T @ (np.asarray(m_n, float) if m_n is not None else np.array([1.0, 0.0, 0.0]))
+    rows.append(model.mag_heading_innovation(C_nb, m_b, 0.0, heading_only or m_n is None)[1])
+    if course_active:
+        rows.append(model.course_innovation(C_nb, 0.0)[1])
+        chans.append(4)
+    if rest:
+        rows.append(np.hstack([np.zeros((3, 3)), np.eye(3)]))  # zero-rate update: H = [0, I]
+        chans += [5, 6, 7]
+    return F, np.vstack(rows), chans
+
+
+#: continuous-time variance (rad²·s) of the heading channel when there is no magnetometer:
+#: without any heading source the yaw is not detectable and no Riccati solution exists, so
+#: the design keeps a negligible heading channel (its column is never applied)
+PSEUDO_HEADING_R = 1e6
+
+
+def body_gain(params: MpoParams, C_nb, f_n, m_n, course_active, dt_acc, dt_mag, dt_gps,
+              has_mag=True, rest=False):
+    """The observer gain ``L`` (6 × channels) at attitude ``C_nb`` in the model's own
+    coordinates (body-axis bias, body-axis gravity residual), straight from
+    :func:`mponav.mpo.observer_gain`."""
+    from mponav.mpo import observer_gain
+
+    a = params.ahrs
+    F, H, chans = linearisation(C_nb, f_n, m_n, course_active, a.mag_heading_only, rest)
+    Q = model.process_noise_density(a.gyro_arw_rad_sqrt_s, a.gyro_bias_rw_rad_s_sqrt_s)
+    r = [a.acc_sigma_m_s2**2 * dt_acc] * 3
+    r.append(a.mag_heading_sigma_rad**2 * dt_mag if has_mag else PSEUDO_HEADING_R)
+    if 4 in chans:
+        r.append(a.course_sigma_rad**2 * dt_gps)
+    if 5 in chans:  # zero rate: the gyro white-noise density itself (with the floor)
+        r += [max(a.gyro_arw_rad_sqrt_s**2, a.zero_rate_sigma_min_rad_s**2 * dt_acc)] * 3
+    L, info = observer_gain(
+        F, H, Q, np.diag(r), horizon=params.horizon_s, n_terms=int(params.n_terms),
+        alpha=params.alpha, return_info=True,
+    )
+    return L, chans, info
+
+
+def nav_gain(params: MpoParams, C_nb, f_n, m_n, course_active, dt_acc, dt_mag, dt_gps,
+             has_mag=True, rest=False):
+    """``L̃ = T L M⁻¹`` (6 × 5): the gain in NED coordinates, invariant under attitude
+    changes that leave the linearisation's invariants (f_n, heading rows) alone."""
+    L, chans, info = body_gain(params, C_nb, f_n, m_n, course_active, dt_acc, dt_mag, dt_gps,
+                               has_mag, rest)
+    Lt = np.zeros((6, N_CH))
+    # rows: bias body → NED; columns: gravity residual body → NED (ν_n = C ν_b, so L M⁻¹ = L Cᵀ)
+    Lb = L.copy()
+    Lb[3:6] = C_nb @ L[3:6]
+    Lt[:, 0:3] = Lb[:, 0:3] @ C_nb.T
+    for j, c in enumerate(chans[3:], start=3):
+        Lt[:, c] = Lb[:, j]
+    if 5 in chans:  # zero-rate residual is a body vector like the gravity one: rotate it
+        j = chans.index(5)
+        Lt[:, 5:8] = Lb[:, j : j + 3] @ C_nb.T
+    if params.ahrs.mag_heading_only:
+        Lt[0:2, 3] = 0.0  # as in the EKF: the magnetometer corrects heading only
+    return Lt, info
+
+
+class MpoAhrs:
+    """MPO AHRS.  Streaming: ``reset(...)`` then ``step(...)``; batch: ``run(log)``."""
+
+    name = "mpo"
+
+    def __init__(self, params: MpoParams | None = None):
+        self.params = params if params is not None else MpoParams()
+        self.reset()
+
+    @classmethod
+    def from_options(cls, **kw) -> "MpoAhrs":
+        return cls(MpoParams.from_options(**kw))
+
+    def reset(self, *, imu_dt_s: float = 0.01, mag_dt_s: float | None = 0.02,
+              gps_dt_s: float = 1.0) -> None:
+        """Start again.  The nominal sampling intervals set ``R_c = σ² Δt``; ``run`` takes
+        them from the log, streaming users give them here (``mag_dt_s=None``: no
+        magnetometer, the heading channel is left out of the design)."""
+        self.state = core.new_state()
+        self.gain_state = np.zeros(GAIN_STATE_SIZE)
+        has_mag = mag_dt_s is not None and self.params.ahrs.use_mag
+        self.gain_state[G_MAG_ON] = 1.0 if has_mag else 0.0
+        mag_dt_s = 0.02 if mag_dt_s is None else mag_dt_s
+        self.Lt = np.zeros((6, N_CH))
+        self._p = self.params.ahrs.to_array()
+        self._mp = self._schedule_array(imu_dt_s, mag_dt_s, gps_dt_s)
+        self.gain_seconds = 0.0
+        self.last_gain_info = None
+        self.cond_max = 0.0
+
+    def _schedule_array(self, imu_dt, mag_dt, gps_dt):
+        mp = np.zeros(MP_SIZE)
+        mp[M_ANGLE] = self.params.recompute_angle_rad
+        mp[M_NORM_TOL] = self.params.recompute_norm_tol
+        mp[M_DT_ACC] = imu_dt * self.params.ahrs.acc_update_every
+        mp[M_DT_MAG] = mag_dt
+        mp[M_DT_GPS] = gps_dt
+        mp[M_DT_CAP] = self.params.dt_cap_factor
+        return mp
+
+    def _update_gain(self, params_used: MpoParams) -> None:
+        s, gs, mp = self.state, self.gain_state, self._mp
+        C = model.dcm_from_quat(s[core.S_Q : core.S_Q + 4])
+        f_n = gs[G_FN_NOW : G_FN_NOW + 3].copy()
+        has_mag = gs[G_MAG_ON] > 0
+        m_n = gs[G_MN_NOW : G_MN_NOW + 3].copy() if gs[G_MN_NOW : G_MN_NOW + 3].any() else None
+        course = gs[G_COURSE_NOW] > 0
+        t0 = time.perf_counter()
+        rest = gs[G_REST_NOW] > 0
+        self.Lt, info = nav_gain(params_used, C, f_n, m_n, course, mp[M_DT_ACC], mp[M_DT_MAG],
+                                 mp[M_DT_GPS], has_mag, rest)
+        self.gain_seconds += time.perf_counter() - t0
+        self.last_gain_info = info
+        self.cond_max = max(self.cond_max, float(info.get("cond_Omega", 0.0)))
+        gs[G_FN_USED : G_FN_USED + 3] = f_n
+        gs[G_COURSE_USED] = gs[G_COURSE_NOW]
+        gs[G_MAG_USED] = gs[G_MAG_ON]
+        gs[G_REST_USED] = gs[G_REST_NOW]
+        gs[G_HC_USED : G_HC_USED + 2] = gs[G_HC_NOW : G_HC_NOW + 2]
+        gs[G_VALID] = 1.0
+        gs[G_N_RECOMPUTE] += 1.0
+
+    def step(self, t: float, gyr_b, acc_b, mag_b=None, gps=None) -> np.ndarray:
+        """One IMU sample; arguments as :meth:`mponav.estimators.ekf.EkfAhrs.step`."""
+        from mponav.estimators.ekf import _gps_rows
+
+        if mpo_needs_gain(self.state, self.gain_state, self._mp):
+            self._update_gain(self.params)
+        mags = np.zeros((0, 3)) if mag_b is None else np.atleast_2d(np.asarray(mag_b, float))
+        mpo_step(self.state, self.gain_state, self.Lt, self._p, self._mp, float(t),
+                 np.asarray(gyr_b, float), np.asarray(acc_b, float), np.ascontiguousarray(mags), _gps_rows(gps))
+        return self.state[core.S_Q : core.S_Q + 4].copy()
+
+    def run(self, log, *, progress=False, mag_cal=None) -> Estimate:
+        ahrs, notes = prepare_run(self.params.ahrs, log, mag_cal)
+        params = self.params.replace(ahrs=ahrs)
+        self.params_used = params
+        arrays = core.stream_arrays(log if mag_cal is None else mag_cal.apply_log(log))
+        t = arrays[0]
+        n = len(t)
+        med = lambda x, d: float(np.median(np.diff(x))) if x is not None and len(x) > 1 else d  # noqa: E731
+        self.reset(
+            imu_dt_s=med(t, 0.01),
+            mag_dt_s=med(log.mag.t, 0.02) if log.mag is not None and len(log.mag) else None,
+            gps_dt_s=med(log.gps.t if log.gps is not None else None, 1.0),
+        )
+        self._p = params.ahrs.to_array()
+        q_out, b_out = np.empty((n, 4)), np.empty((n, 3))
+        t0 = time.perf_counter()
+        for k0, k1 in progress_chunks(n, progress, desc="mpo"):
+            k = k0
+            while k < k1:
+                k = mpo_run_kernel(self.state, self.gain_state, self.Lt, self._p, self._mp,
+                                   *arrays, k, k1, q_out, b_out)
+                if k < k1:
+                    self._update_gain(params)
+        runtime = time.perf_counter() - t0
+        info = {
+            "notes": notes,
+            "counts": core.counters(self.state),
+            "gain_recomputations": int(self.gain_state[G_N_RECOMPUTE]),
+            "gain_seconds": self.gain_seconds,
+            "cond_Omega_max": self.cond_max,
+        }
+        return Estimate("mpo", t, q_out, runtime, extra={"gyro_bias_b": b_out}, info=info)

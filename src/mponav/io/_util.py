@@ -1,0 +1,304 @@
+"""Helpers shared by the log readers: CSV parsing with precise errors, units, frames, decimation."""
+
+from __future__ import annotations
+
+import difflib
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from mponav.errors import LogFormatError
+
+#: Body FRD from a sensor frame whose z axis points up at rest (x forward, y left, z up):
+#: ``v_frd = FRD_FROM_ZUP * v_sensor`` (a 180° rotation about x).
+FRD_FROM_ZUP = np.array([1.0, -1.0, -1.0])
+#: The same rotation as a quaternion (sensor ← FRD and FRD ← sensor are equal: it is its own inverse).
+Q_ZUP_FROM_FRD = np.array([0.0, 1.0, 0.0, 0.0])
+#: NED ← ENU: swap x and y, negate z (a 180° rotation about the (1, 1, 0)/√2 axis).
+Q_NED_FROM_ENU = np.array([0.0, np.sqrt(0.5), np.sqrt(0.5), 0.0])
+
+
+# ---------------------------------------------------------------------------------------------
+# CSV
+
+
+def closest_name(name: str, found) -> str:
+    """``"; did you mean 'x'?"`` or ``""``."""
+    m = difflib.get_close_matches(name, list(found), n=1, cutoff=0.5)
+    if not m:
+        m = [f for f in found if f.lower() == name.lower()]
+    return f"; did you mean '{m[0]}'?" if m else ""
+
+
+def _header_line(path: Path) -> tuple[int, str]:
+    """(0-based line index, text) of the first line that is neither blank nor a # comment."""
+    with open(path, encoding="utf-8-sig", errors="replace") as fh:
+        for i, line in enumerate(fh):
+            s = line.strip()
+            if s and not s.startswith("#"):
+                return i, line.rstrip("\r\n")
+    raise LogFormatError(path, "empty file (expected a header line naming the columns)")
+
+
+def read_numeric_csv(path, delimiter: str = ",") -> tuple[list[str], np.ndarray]:
+    """Header names (stripped) and an ``(n_rows, n_columns)`` float array of a numeric CSV file.
+
+    Blank lines and lines starting with ``#`` are skipped; a trailing delimiter on every line
+    (an empty last header name) is tolerated; an empty field reads as NaN.  Errors name the file
+    line (1-based, as an editor shows it) and the column: an empty file, a header without rows,
+    a field that is not a number, a line with fewer fields than the header (a truncated line).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise LogFormatError(path, "file not found")
+    if path.stat().st_size == 0:
+        raise LogFormatError(path, "empty file (expected a header line naming the columns)")
+    h_index, header = _header_line(path)
+    names = [n.strip() for n in header.split(delimiter)]
+    while names and names[-1] == "":
+        names.pop()  # trailing delimiter
+    if not names:
+        raise LogFormatError(path, f"line {h_index + 1}: header names no columns")
+    empty = [i for i, n in enumerate(names) if not n]
+    if empty:
+        raise LogFormatError(path, f"line {h_index + 1}: column {empty[0] + 1} of the header has no name")
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise LogFormatError(path, f"line {h_index + 1}: column name '{dup[0]}' appears twice in the header")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "input contained no data": reported below
+            data = np.loadtxt(
+                path, delimiter=delimiter, skiprows=h_index + 1, usecols=range(len(names)), ndmin=2,
+                comments="#", dtype=float, encoding="utf-8-sig",
+            )
+        fast_ok = True
+    except ValueError:
+        fast_ok = False
+    if fast_ok and data.shape[0] > 0:
+        return names, data
+    # Slow path: find the exact problem (or parse empty fields as NaN).
+    rows = []
+    n = len(names)
+    with open(path, encoding="utf-8-sig", errors="replace") as fh:
+        for lineno, line in enumerate(fh, start=1):
+            if lineno <= h_index + 1:
+                continue
+            s = line.strip()
+            if not s or s.startswith("#"):
+                continue
+            fields = line.rstrip("\r\n").split(delimiter)
+            cut = not line.endswith("\n")  # the last line, without its newline
+            if len(fields) < n:
+                last = " (the last line is cut short: truncated file?)" if cut else ""
+                raise LogFormatError(
+                    path, f"line {lineno} has {len(fields)} fields but the header has {n}{last}"
+                )
+            if cut and any(not f.strip() for f in fields[:n]):
+                raise LogFormatError(
+                    path, f"line {lineno} (the last) has empty fields and no line end: truncated file?"
+                )
+            if any(f.strip() for f in fields[n:]):
+                raise LogFormatError(path, f"line {lineno} has {len(fields)} fields but the header has {n}")
+            row = []
+            for j in range(n):
+                f = fields[j].strip()
+                if f == "":
+                    row.append(np.nan)
+                    continue
+                try:
+                    row.append(float(f))
+                except ValueError:
+                    raise LogFormatError(
+                        path, f"line {lineno}, column '{names[j]}': cannot read '{f[:40]}' as a number"
+                    ) from None
+            rows.append(row)
+    if not rows:
+        raise LogFormatError(path, "header only, no data rows")
+    return names, np.array(rows, dtype=float)
+
+
+def require_columns(path, names: list[str], wanted, what: str = "") -> list[int]:
+    """Indices of ``wanted`` in ``names``; a missing one raises naming it, what was found and the closest."""
+    idx = []
+    for w in wanted:
+        if w not in names:
+            hint = closest_name(w, [n for n in names if n not in wanted])
+            raise LogFormatError(
+                path, f"missing column '{w}'{what} (found: {', '.join(names)}){hint}"
+            )
+        idx.append(names.index(w))
+    return idx
+
+
+def all_or_none(path, names, group) -> bool:
+    """True if every column of ``group`` is present, False if none is; a partial group raises."""
+    have = [g for g in group if g in names]
+    if have and len(have) != len(group):
+        missing = [g for g in group if g not in names]
+        raise LogFormatError(
+            path, f"has column(s) {', '.join(have)} but not {', '.join(missing)} (give all of {', '.join(group)} or none)"
+        )
+    return bool(have)
+
+
+# ---------------------------------------------------------------------------------------------
+# Units
+
+_MAG_UNITS = {
+    # canonical unit, factor to that unit
+    "ut": ("uT", 1.0), "µt": ("uT", 1.0), "μt": ("uT", 1.0), "microtesla": ("uT", 1.0),
+    "nt": ("uT", 1e-3), "nanotesla": ("uT", 1e-3),
+    "mt": ("uT", 1e3), "millitesla": ("uT", 1e3),
+    "t": ("uT", 1e6), "tesla": ("uT", 1e6),
+    "g": ("uT", 100.0), "gauss": ("uT", 100.0), "gs": ("uT", 100.0), "ga": ("uT", 100.0),
+    "mg": ("uT", 0.1), "milligauss": ("uT", 0.1), "mga": ("uT", 0.1),
+    "a.u.": ("a.u.", 1.0), "au": ("a.u.", 1.0), "arbitrary": ("a.u.", 1.0),
+    "arb": ("a.u.", 1.0), "counts": ("a.u.", 1.0),
+}
+MAG_UNITS_ACCEPTED = "uT (µT), nT, mT, T, G (gauss), mG, a.u. (arbitrary)"
+
+
+def mag_unit(unit, path=None) -> tuple[str, float]:
+    """(canonical unit, factor): readings × factor are in the canonical unit (µT or a.u.)."""
+    k = str(unit).strip().lower()
+    if k not in _MAG_UNITS:
+        raise LogFormatError(path, f"unknown magnetometer unit '{unit}' (accepted: {MAG_UNITS_ACCEPTED})")
+    return _MAG_UNITS[k]
+
+
+GYR_UNITS = {"rad/s": 1.0, "deg/s": np.pi / 180.0, "dps": np.pi / 180.0, "°/s": np.pi / 180.0}
+STANDARD_GRAVITY = 9.80665
+ACC_UNITS = {"m/s^2": 1.0, "m/s2": 1.0, "m/s²": 1.0, "g": STANDARD_GRAVITY, "mg": STANDARD_GRAVITY * 1e-3}
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6, "µs": 1e-6, "μs": 1e-6, "ns": 1e-9}
+
+
+def unit_factor(table: dict, unit, what: str, path=None) -> float:
+    """Factor to SI for ``unit`` in ``table`` (case-insensitive); unknown raises naming ``what``."""
+    k = str(unit).strip().lower()
+    for name, v in table.items():
+        if k == name.lower():
+            return v
+    raise LogFormatError(path, f"unknown {what} unit '{unit}' (accepted: {', '.join(table)})")
+
+
+# ---------------------------------------------------------------------------------------------
+# Time and geometry
+
+
+def decimate_indices(t: np.ndarray, rate_hz: float | None) -> np.ndarray:
+    """Indices of the first sample in each ``1/rate_hz`` interval counted from ``t[0]`` (all if None)."""
+    t = np.asarray(t, dtype=float)
+    if rate_hz is None or len(t) == 0:
+        return np.arange(len(t))
+    if not rate_hz > 0:
+        raise ValueError(f"gps_rate_hz must be positive or None, got {rate_hz!r}")
+    # A small tolerance so that samples exactly on a multiple of the period start a new interval.
+    bins = np.floor((t - t[0]) * rate_hz + 1e-6)
+    return np.flatnonzero(np.r_[True, bins[1:] != bins[:-1]])
+
+
+def repair_time_order(t: np.ndarray) -> tuple[np.ndarray, int, int]:
+    """(index array sorting ``t`` and dropping repeated timestamps, n_reordered, n_duplicates).
+
+    Stable: among equal timestamps the first in file order is kept.
+    """
+    t = np.asarray(t, dtype=float)
+    order = np.argsort(t, kind="stable")
+    n_reordered = int((np.diff(t) < 0).sum()) if len(t) > 1 else 0
+    ts = t[order]
+    keep = np.r_[True, ts[1:] != ts[:-1]] if len(ts) else np.zeros(0, bool)
+    return order[keep], n_reordered, int((~keep).sum())
+
+
+def C_ne_from_lat_lon(lat, lon):
+    """DCM ECEF → NED at geodetic latitude/longitude (rad); vectorised."""
+    lat = np.asarray(lat, dtype=float)
+    lon = np.asarray(lon, dtype=float)
+    sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
+    z = np.zeros_like(lat)
+    return np.stack(
+        [
+            np.stack([-sl * co, -sl * so, cl], -1),
+            np.stack([-so, co, z], -1),
+            np.stack([-cl * co, -cl * so, -sl], -1),
+        ],
+        -2,
+    )
+
+
+def geodetic_from_ecef(p_e):
+    """(lat rad, lon rad, alt m above the WGS-84 ellipsoid) from ECEF positions ``(..., 3)``."""
+    import pymap3d
+
+    p = np.asarray(p_e, dtype=float)
+    lat, lon, alt = pymap3d.ecef2geodetic(p[..., 0], p[..., 1], p[..., 2], deg=False)
+    return np.asarray(lat, float), np.asarray(lon, float), np.asarray(alt, float)
+
+
+def zero_rows(*arrays) -> np.ndarray:
+    """Rows where every value of every array is exactly 0 (an uninitialised first record)."""
+    out = np.ones(len(arrays[0]), dtype=bool)
+    for a in arrays:
+        out &= (np.asarray(a).reshape(len(a), -1) == 0).all(axis=1)
+    return out
+
+
+def count_skip(meta: dict, stream: str, n: int) -> None:
+    """Add ``n`` to ``meta['skipped_samples'][stream]`` (sanitize adds its own counts later)."""
+    if n:
+        sk = meta.setdefault("skipped_samples", {})
+        sk[stream] = sk.get(stream, 0) + int(n)
+
+
+def json_safe(obj):
+    """A copy of ``obj`` that ``json.dump`` accepts (numpy scalars/arrays → Python numbers/lists)."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_safe(obj.tolist())
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None if np.isnan(obj) else ("inf" if obj > 0 else "-inf")
+    if isinstance(obj, (str, int, float, bool)) or obj is None:
+        return obj
+    if isinstance(obj, Path):
+        return str(obj)
+    return str(obj)
+
+
+def add_note(meta: dict, note: str) -> None:
+    """Append ``note`` to ``meta['notes']`` once."""
+    notes = meta.setdefault("notes", [])
+    if note not in notes:
+        notes.append(note)
+
+
+#: Named sensor frames → matrix M with ``v_frd = M @ v_sensor`` (each right-handed).
+BODY_FRAMES = {
+    "FRD": np.eye(3),
+    "NED": np.eye(3),
+    "FLU": np.diag([1.0, -1.0, -1.0]),
+    "NWU": np.diag([1.0, -1.0, -1.0]),
+    "RFU": np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]),
+    "ENU": np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]),
+}
+
+
+def body_frame_matrix(frame, path=None) -> np.ndarray:
+    """M with ``v_frd = M @ v_sensor`` from a frame name (BODY_FRAMES) or a 3×3 rotation matrix."""
+    if isinstance(frame, str):
+        key = frame.strip().upper()
+        if key not in BODY_FRAMES:
+            raise LogFormatError(
+                path, f"unknown sensor frame '{frame}' (accepted: {', '.join(BODY_FRAMES)}, or a 3x3 rotation matrix)"
+            )
+        return BODY_FRAMES[key].copy()
+    M = np.asarray(frame, dtype=float)
+    if M.shape != (3, 3) or not np.allclose(M @ M.T, np.eye(3), atol=1e-9) or np.linalg.det(M) < 0:
+        raise LogFormatError(path, "frame matrix must be a 3x3 rotation (orthonormal, det +1) mapping sensor to FRD")
+    return M

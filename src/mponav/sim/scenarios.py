@@ -1,0 +1,343 @@
+"""The two simulated test cases, "car" and "flight", and :func:`simulate`.
+
+Both start at a stated place and date (no silent geographic defaults); everything used
+to generate a log is written into ``log.meta``.
+
+car (vehicle "car"), 300 s by default
+    Near Tehran, 35.7000°N 51.4000°E, 1200 m above the ellipsoid, 2025-06-01, initial
+    heading 30°, 0.8° of road camber roll.  At rest for t <= 10 s (initial alignment), pull
+    away to 15 m/s, 90° turns, 25 m/s on a 3 % uphill grade, a full 360° loop at 10 m/s,
+    an S-curve (+45°, −90°, +45°), a stop (at rest 152.75-159.25 s), a 90° turn at 20 m/s,
+    a 3 % downhill grade, a 180° U-turn, a 60° curve, then it stops (at rest from 290 s).
+    Speeds 0-25 m/s, yaw rates up to 12 °/s, lateral accelerations up to 0.36 g, body roll
+    up to 1.4° outward (2.2° with the camber); the heading covers 450°.
+flight (vehicle "aircraft"), 300 s by default
+    Tehran Mehrabad airfield, 35.6892°N 51.3134°E, 1200 m above the ellipsoid, 2025-06-01,
+    runway heading 295° (approximate).  At rest on the runway for t <= 10 s, a 20 s take-off
+    run to 35 m/s, rotation to 8° and a 30 s climb at 40 m/s, level at 45 m/s, coordinated
+    turns banked 30°, 45° (a full 360° turn), 35° (climbing), a 40° left/right reversal,
+    a 5° descent at 40 m/s, descending and level turns (30°, 45°), an approach descent;
+    up to 266 m above the start.  Bank is entered over 1.5 s: roll rates up to 56 °/s
+    (45° bank), 50 °/s in the reversal; yaw rates up to 14 °/s; up to 1.44 g.
+
+Longer ``duration_s`` repeats the middle block of the program (it starts and ends in the
+same state); shorter ones truncate the program.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from mponav.errors import ConfigError
+from mponav.log import ImuStream, MagStream, ReferenceStream, SensorLog
+from mponav.sim.sensors import (
+    GpsErrorModel,
+    ImuErrorModel,
+    MagErrorModel,
+    check_outages,
+    corrupt_imu,
+    earth_field,
+    gps_fixes,
+    ideal_imu,
+    magnetometer,
+)
+from mponav.sim.trajectory import MotionProgram, Segment, generate_trajectory
+
+__all__ = ["ScenarioSpec", "SCENARIOS", "scenario_program", "simulate"]
+
+S = Segment
+GRADE_3PCT_DEG = math.degrees(math.atan(0.03))
+
+
+@dataclass(frozen=True)
+class ScenarioSpec:
+    """A named test case: start point, date and a program ``prefix + body × n + suffix``."""
+
+    name: str
+    vehicle: str
+    place: str
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    date: _dt.date
+    initial_yaw_deg: float
+    prefix: tuple[Segment, ...]
+    body: tuple[Segment, ...]
+    suffix: tuple[Segment, ...]
+    camber_roll_deg: float = 0.0
+    description: str = ""
+
+    def program(self, n_body: int = 1) -> MotionProgram:
+        return MotionProgram(
+            vehicle=self.vehicle,
+            segments=self.prefix + self.body * n_body + self.suffix,
+            initial_yaw_deg=self.initial_yaw_deg,
+            camber_roll_deg=self.camber_roll_deg,
+        )
+
+
+_CAR = ScenarioSpec(
+    name="car",
+    vehicle="car",
+    place="near Tehran, Iran",
+    lat_deg=35.7,
+    lon_deg=51.4,
+    alt_m=1200.0,
+    date=_dt.date(2025, 6, 1),
+    initial_yaw_deg=30.0,
+    camber_roll_deg=0.8,
+    description="urban car drive: stops, 0-25 m/s, 90° turns, a 360° loop, S-curve, U-turn",
+    prefix=(
+        S(10.75, label="stationary (initial alignment)"),
+        S(8.0, accel_mps2=1.875, label="pull away to 15 m/s"),
+        S(9.25, label="straight 15 m/s"),
+    ),
+    body=(
+        S(10.0, label="straight 15 m/s"),
+        S(8.0, yaw_rate_dps=11.25, label="right turn 90°"),
+        S(8.0, accel_mps2=1.25, pitch_deg=GRADE_3PCT_DEG, label="accelerate to 25 m/s uphill 3 %"),
+        S(12.0, pitch_deg=GRADE_3PCT_DEG, label="straight 25 m/s uphill 3 %"),
+        S(7.5, accel_mps2=-2.0, label="decelerate to 10 m/s"),
+        S(36.0, yaw_rate_dps=-10.0, label="full loop 360° left at 10 m/s"),
+        S(4.0, label="straight 10 m/s"),
+        S(5.0, accel_mps2=1.0, label="accelerate to 15 m/s"),
+        S(5.0, yaw_rate_dps=9.0, label="S-curve right 45°"),
+        S(8.0, yaw_rate_dps=-11.25, label="S-curve left 90°"),
+        S(5.0, yaw_rate_dps=9.0, label="S-curve right 45°"),
+        S(8.0, label="straight 15 m/s"),
+        S(7.5, accel_mps2=-2.0, label="brake to a stop"),
+        S(8.0, label="stop (traffic light)"),
+        S(10.0, accel_mps2=2.0, label="pull away to 20 m/s"),
+        S(9.0, yaw_rate_dps=-10.0, label="left turn 90° at 20 m/s"),
+        S(15.0, pitch_deg=-GRADE_3PCT_DEG, label="straight 20 m/s downhill 3 %"),
+        S(4.0, accel_mps2=-2.0, label="decelerate to 12 m/s"),
+        S(15.0, yaw_rate_dps=12.0, label="U-turn right 180° at 12 m/s"),
+        S(3.0, accel_mps2=1.0, label="accelerate to 15 m/s"),
+        S(10.0, label="straight 15 m/s"),
+    ),
+    suffix=(
+        S(8.0, yaw_rate_dps=11.25, label="right turn 90°"),
+        S(19.25, label="straight 15 m/s"),
+        S(12.0, yaw_rate_dps=-5.0, label="gentle left curve 60°"),
+        S(14.0, label="straight 15 m/s"),
+        S(10.0, accel_mps2=-1.5, label="slow down to a stop"),
+        S(10.75, label="parked"),
+    ),
+)
+
+_FLIGHT = ScenarioSpec(
+    name="flight",
+    vehicle="aircraft",
+    place="Tehran Mehrabad airfield, Iran (runway heading approximate)",
+    lat_deg=35.6892,
+    lon_deg=51.3134,
+    alt_m=1200.0,
+    date=_dt.date(2025, 6, 1),
+    initial_yaw_deg=295.0,
+    description="airfield flight: take-off run, climb, coordinated turns banked 30-45°, descent",
+    prefix=(
+        S(10.75, label="stationary on the runway (initial alignment)"),
+        S(20.0, accel_mps2=1.75, label="take-off run to 35 m/s"),
+        S(4.0, accel_mps2=1.25, pitch_deg=8.0, label="rotate, accelerate to 40 m/s"),
+        S(30.0, pitch_deg=8.0, label="climb 8° at 40 m/s"),
+        S(5.0, accel_mps2=1.0, label="level off, accelerate to 45 m/s"),
+    ),
+    body=(
+        S(6.0, label="straight and level 45 m/s"),
+        S(12.5, bank_deg=30.0, label="right turn 90°, bank 30°"),
+        S(6.0, label="straight and level"),
+        S(29.0, bank_deg=-45.0, label="left turn 360°, bank 45°"),
+        S(5.0, label="straight and level"),
+        S(20.0, bank_deg=35.0, pitch_deg=5.0, label="climbing right turn, bank 35°"),
+        S(6.0, label="straight and level"),
+        S(8.0, bank_deg=-40.0, label="reversal: left bank 40°"),
+        S(1.5, label="reversal: wings level"),
+        S(8.0, bank_deg=40.0, label="reversal: right bank 40°"),
+        S(6.0, label="straight and level"),
+    ),
+    suffix=(
+        S(10.0, accel_mps2=-0.5, pitch_deg=-5.0, label="descent 5°, slow to 40 m/s"),
+        S(25.0, pitch_deg=-5.0, label="descent 5° at 40 m/s"),
+        S(15.0, bank_deg=-30.0, pitch_deg=-4.0, label="descending left turn, bank 30°"),
+        S(8.0, label="level off"),
+        S(20.0, bank_deg=45.0, label="right turn, bank 45°"),
+        S(10.0, label="straight and level"),
+        S(18.0, pitch_deg=-3.0, label="approach descent 3°"),
+        S(16.25, label="level"),
+    ),
+)
+
+SCENARIOS: dict[str, ScenarioSpec] = {"car": _CAR, "flight": _FLIGHT}
+
+
+def _spec(scenario: str) -> ScenarioSpec:
+    try:
+        return SCENARIOS[scenario]
+    except KeyError:
+        raise ConfigError(f"scenario must be one of {sorted(SCENARIOS)}, got {scenario!r}") from None
+
+
+def scenario_program(scenario: str, duration_s: float | None = None) -> MotionProgram:
+    """The motion program of a scenario, with the body repeated to last ``duration_s``."""
+    spec = _spec(scenario)
+    n_body = 1
+    if duration_s is not None:
+        fixed = sum(s.duration_s for s in spec.prefix + spec.suffix)
+        body = sum(s.duration_s for s in spec.body)
+        n_body = max(1, math.ceil((float(duration_s) - fixed) / body))
+    return spec.program(n_body)
+
+
+def _decimation(imu_rate_hz: float, rate_hz: float, what: str) -> int:
+    if not rate_hz > 0:
+        raise ConfigError(f"{what} must be > 0, got {rate_hz}")
+    r = imu_rate_hz / rate_hz
+    k = round(r)
+    if k < 1 or abs(r - k) > 1e-9 * max(r, 1.0):
+        raise ConfigError(f"{what} = {rate_hz} Hz must divide imu_rate_hz = {imu_rate_hz} Hz")
+    return k
+
+
+def _lists(a) -> list:
+    return np.asarray(a, dtype=float).tolist()
+
+
+def simulate(
+    scenario: str,
+    *,
+    seed: int = 0,
+    rng: np.random.Generator | None = None,
+    duration_s: float | None = None,
+    imu_rate_hz: float = 100.0,
+    mag_rate_hz: float = 50.0,
+    gps_rate_hz: float = 1.0,
+    gps_outages=(),
+    imu_errors: ImuErrorModel | None = None,
+    mag_errors: MagErrorModel | None = None,
+    gps_errors: GpsErrorModel | None = None,
+    ideal: bool = False,
+) -> SensorLog:
+    """A deterministic simulated log of ``scenario`` ("car" or "flight").
+
+    Randomness comes from ``rng`` if given, else from ``np.random.default_rng(seed)``; it
+    is split into independent streams for the IMU, the magnetometer and the GPS, so e.g.
+    GPS outages do not change the IMU noise.  ``duration_s`` defaults to the scenario's
+    300 s.  The magnetometer and GPS are sampled on the IMU grid (their rates must divide
+    ``imu_rate_hz``); ``gps_outages`` is a sequence of ``(t_start, t_end)`` (s) without
+    fixes.  Error models default to the classes' defaults; ``ideal=True`` turns every
+    error and noise off (the explicit models, if also given, take precedence).
+
+    The IMU has ``round(duration_s · imu_rate_hz)`` samples, sample k describing
+    [t_k, t_k+1) (see :mod:`mponav.sim.sensors`); the reference holds the true attitude,
+    position and velocity at the same t_k.  ``meta`` is JSON-serialisable.
+    """
+    spec = _spec(scenario)
+    if not imu_rate_hz > 0:
+        raise ConfigError(f"imu_rate_hz must be > 0, got {imu_rate_hz}")
+    mag_step = _decimation(imu_rate_hz, mag_rate_hz, "mag_rate_hz")
+    outages = check_outages(gps_outages)
+    gps_step = _decimation(imu_rate_hz, gps_rate_hz, "gps_rate_hz")
+    if imu_errors is None:
+        imu_errors = ImuErrorModel.ideal() if ideal else ImuErrorModel()
+    if mag_errors is None:
+        mag_errors = MagErrorModel.ideal() if ideal else MagErrorModel()
+    if gps_errors is None:
+        gps_errors = GpsErrorModel.ideal() if ideal else GpsErrorModel()
+    if rng is None:
+        rng = np.random.default_rng(seed)
+        seed_used = int(seed)
+    else:
+        seed_used = None
+    rng_imu, rng_mag, rng_gps = rng.spawn(3)
+
+    program = scenario_program(scenario, duration_s)
+    T = program.duration_s if duration_s is None else float(duration_s)
+    lat0, lon0 = math.radians(spec.lat_deg), math.radians(spec.lon_deg)
+    traj = generate_trajectory(
+        program, lat0=lat0, lon0=lon0, alt0=spec.alt_m, rate_hz=imu_rate_hz, duration_s=T
+    )
+    gyr0, acc0 = ideal_imu(traj)
+    n = len(gyr0)
+    t = traj.t[:n]
+    gyr, acc, imu_err = corrupt_imu(gyr0, acc0, imu_rate_hz, imu_errors, rng_imu)
+
+    field = earth_field(lat0, lon0, spec.alt_m, spec.date)
+    i_mag = np.arange(0, n, mag_step)
+    mag_b = magnetometer(traj.q_wxyz[i_mag], field.field_n_uT, mag_errors, rng_mag)
+
+    i_gps = np.arange(0, n, gps_step)
+    gps = gps_fixes(
+        t[i_gps], traj.lat[i_gps], traj.lon[i_gps], traj.alt[i_gps], traj.v_n[i_gps],
+        gps_errors, rng_gps, outages=outages,
+    )
+    reference = ReferenceStream(
+        t, traj.q_wxyz[:n], traj.lat[:n], traj.lon[:n], traj.alt[:n], traj.v_n[:n]
+    )
+
+    i_1hz = np.arange(0, n, max(1, round(imu_rate_hz)))
+    meta = {
+        "source": "mponav-sim",
+        "name": f"sim-{scenario}-seed{seed_used if seed_used is not None else 'rng'}",
+        "scenario": scenario,
+        "description": spec.description,
+        "seed": seed_used,
+        "vehicle": spec.vehicle,
+        "units": {
+            "gyr": "rad/s", "acc": "m/s^2", "mag": "uT", "lat_lon": "rad",
+            "alt": "m above the WGS-84 ellipsoid", "v_n": "m/s", "t": "s",
+        },
+        "frames": {
+            "nav": "NED", "body": "FRD",
+            "reference_q_wxyz": "body to NED, Hamilton, scalar first",
+        },
+        "start": {
+            "place": spec.place, "lat_deg": spec.lat_deg, "lon_deg": spec.lon_deg,
+            "alt_m": spec.alt_m, "yaw_deg": spec.initial_yaw_deg,
+        },
+        "date": spec.date.isoformat(),
+        "duration_s": T,
+        "rates_hz": {"imu": imu_rate_hz, "mag": imu_rate_hz / mag_step, "gps": imu_rate_hz / gps_step},
+        "gps_outages": [list(w) for w in outages],
+        "declination_rad": field.declination_rad,
+        "imu_model": imu_errors.as_dict(),
+        "mag_model": mag_errors.as_dict(),
+        "gps_model": gps_errors.as_dict(),
+        "imu_discretisation": (
+            "sample k is the interval [t_k, t_k+1): gyro = rotvec(q_k^-1 q_k+1)/dt + "
+            "C_bn(q_k) (w_ie_n + w_en_n)(t_k); acc = mean specific force over the interval "
+            "resolved in the mid-interval attitude"
+        ),
+        "program": program.describe(),
+        "truth": {
+            "mag_soft_iron": mag_errors.as_dict()["soft_iron"],
+            "mag_hard_iron_uT": mag_errors.as_dict()["hard_iron_uT"],
+            "mag_model_equation": "m = S m_b + h + noise (S soft iron, h hard iron, uT)",
+            "mag_field_n_uT": _lists(field.field_n_uT),
+            "mag_field_norm_uT": float(np.linalg.norm(field.field_n_uT)),
+            "declination_rad": field.declination_rad,
+            "inclination_rad": field.inclination_rad,
+            "wmm_model": field.model,
+            "wmm_decimal_year": field.decimal_year,
+            "gyro_bias_turn_on_rps": _lists(imu_err.gyro_bias_turn_on_b),
+            "acc_bias_turn_on_mps2": _lists(imu_err.acc_bias_turn_on_b),
+            "gyro_M": _lists(imu_err.gyro_M),
+            "acc_M": _lists(imu_err.acc_M),
+            "imu_model_equation": "y = M x + b(t) + white noise",
+            "gyro_noise_sigma_rps": imu_err.gyro_noise_sigma_rps,
+            "acc_noise_sigma_mps2": imu_err.acc_noise_sigma_mps2,
+            "bias_t_s": _lists(t[i_1hz]),
+            "gyro_bias_rps": _lists(imu_err.gyro_bias_b[i_1hz]),
+            "acc_bias_mps2": _lists(imu_err.acc_bias_b[i_1hz]),
+        },
+    }
+    return SensorLog(
+        imu=ImuStream(t, gyr, acc),
+        mag=MagStream(t[i_mag], mag_b, "uT"),
+        gps=gps,
+        reference=reference,
+        meta=meta,
+    )

@@ -1,0 +1,26 @@
+import warnings
+
+import pytest
+
+
+@pytest.fixture(scope="session")
+def short_car():
+    """A 40 s simulated car log (fixed seed), shared by the estimator tests."""
+    from mponav.sim import simulate
+
+    return simulate("car", seed=1, duration_s=40.0)
+
+
+@pytest.fixture(scope="session")
+def sim_logs():
+    """The full simulated car and flight logs the acceptance figures are quoted on."""
+    from mponav.sim import simulate
+
+    return {"car": simulate("car", seed=0), "flight": simulate("flight", seed=0)}
+
+
+@pytest.fixture(autouse=True)
+def _no_numba_perf_warnings():
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*is faster on contiguous arrays.*")
+        yield

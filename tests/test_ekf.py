@@ -1,0 +1,93 @@
+"""EKF AHRS: compiled kernel = NumPy reference, streaming = batch, state save/restore,
+missing streams, accuracy on the simulated car and flight."""
+
+import copy
+
+import numpy as np
+import pytest
+
+from mponav.estimators.ekf import EkfAhrs, ekf_reference_run
+from mponav.rotation import euler_from_q_wxyz, wrap_pi
+
+
+def stream(est, log, k0=0, k1=None):
+    """Feed a log sample by sample through ``step`` (what a streaming user does)."""
+    t = log.imu.t
+    k1 = len(t) if k1 is None else k1
+    mag_t = log.mag.t if log.mag is not None else np.zeros(0)
+    gps_t = log.gps.t if log.gps is not None else np.zeros(0)
+    out = []
+    for k in range(k0, k1):
+        lo = np.searchsorted(mag_t, t[k - 1], side="right") if k else 0
+        hi = np.searchsorted(mag_t, t[k], side="right")
+        glo = np.searchsorted(gps_t, t[k - 1], side="right") if k else 0
+        ghi = np.searchsorted(gps_t, t[k], side="right")
+        mags = log.mag.mag_b[lo:hi] if hi > lo else None
+        gps = np.column_stack([log.gps.t, log.gps.v_n])[glo:ghi] if ghi > glo else None
+        out.append(est.step(t[k], log.imu.gyr_b[k], log.imu.acc_b[k], mags, gps))
+    return np.array(out)
+
+
+def test_kernel_matches_numpy_reference(short_car):
+    log = short_car.slice_time(0, 15.0)
+    est = EkfAhrs()
+    batch = est.run(log)
+    ref = ekf_reference_run(log, est.params_used)
+    np.testing.assert_allclose(batch.q_wxyz, ref, rtol=0, atol=1e-10)
+
+
+def test_streaming_equals_batch_and_state_restores(short_car):
+    log = short_car.slice_time(0, 20.0)
+    batch = EkfAhrs().run(log)
+    params = EkfAhrs().params.replace(declination_rad=log.meta["declination_rad"])
+    f = EkfAhrs(params)
+    n = len(log.imu)
+    first = stream(f, log, 0, n // 2)
+    saved = f.get_state()
+    second = stream(f, log, n // 2, n)
+    np.testing.assert_array_equal(np.vstack([first, second]), batch.q_wxyz)
+    g = EkfAhrs(params)
+    g.set_state(saved)
+    np.testing.assert_array_equal(stream(g, log, n // 2, n), second)
+
+
+def test_runs_without_mag_or_gps_and_says_what_it_costs(short_car):
+    log = copy.copy(short_car)
+    log.mag = None
+    log.gps = None
+    est = EkfAhrs().run(log)
+    notes = " ".join(est.info["notes"])
+    assert "heading unobservable" in notes and "no GPS" in notes
+    assert np.isfinite(est.q_wxyz).all()
+    # tilt still good without any aiding but gravity
+    err = np.degrees(wrap_pi(est.euler() - euler_from_q_wxyz(log.reference.q_wxyz)))
+    assert np.abs(err[:, :2]).mean() < 2.0
+
+
+def test_isolated_nan_samples_are_skipped_not_propagated(short_car):
+    from mponav.log import sanitize
+
+    log = copy.deepcopy(short_car)
+    log.imu.gyr_b[100] = np.nan
+    log.imu.acc_b[2000, 1] = np.inf
+    log.mag.mag_b[50] = np.nan
+    log.meta.pop("skipped_samples", None)
+    log = sanitize(log)
+    assert log.meta["skipped_samples"] == {"imu": 2, "mag": 1}
+    est = EkfAhrs().run(log)
+    assert np.isfinite(est.q_wxyz).all()
+    assert any("2 non-finite imu samples skipped" in n for n in est.info["notes"])
+
+
+def _mae(log, est):
+    err = np.degrees(wrap_pi(est.euler() - euler_from_q_wxyz(log.reference.q_wxyz)))
+    return np.abs(err).mean(axis=0)
+
+
+@pytest.mark.parametrize("scenario", ["car", "flight"])
+def test_ekf_accuracy_on_simulated_scenarios(sim_logs, scenario):
+    """Acceptance (issue 2): roll/pitch MAE < 0.5°, yaw MAE < 2° on the fixed-seed logs."""
+    log = sim_logs[scenario]
+    mae = _mae(log, EkfAhrs().run(log))
+    assert mae[0] < 0.5 and mae[1] < 0.5, mae
+    assert mae[2] < 2.0, mae

@@ -1,0 +1,466 @@
+"""Magnetometer calibration: harmonic (paper eq. 8-15, 56), online, GPS reference pairs,
+ellipsoid / hard-iron fits, planar data, calibration files."""
+
+import json
+
+import numpy as np
+import pytest
+
+from mponav.calibration import (
+    PAPER_EQ56,
+    CalibrationError,
+    CalibrationFileError,
+    EllipsoidCalibration,
+    HardIronCalibration,
+    HarmonicCalibration,
+    OnlineHarmonicCalibrator,
+    apply_to_mag,
+    course_from_v_n,
+    fit_ellipsoid,
+    fit_hard_iron,
+    harmonic_regressor,
+    heading_coverage,
+    load_calibration,
+    magnetic_heading,
+    reference_pairs_from_gps,
+    save_calibration,
+)
+from mponav.calibration.harmonic import MAX_CONDITION, MIN_COVERAGE_RAD
+from mponav.errors import ConfigError
+from mponav.rotation import wrap_pi
+
+# ---------------------------------------------------------------- harmonic calibration
+
+X_TRUE = np.array([0.05, -0.12, 0.08, 0.03, -0.02])  # A..E, rad
+
+
+def _delta(x, psi):
+    return (
+        x[0]
+        + x[1] * np.sin(psi)
+        + x[2] * np.cos(psi)
+        + x[3] * np.sin(2 * psi)
+        + x[4] * np.cos(2 * psi)
+    )
+
+
+def _pairs(x, psi_meas):
+    return psi_meas, wrap_pi(psi_meas + _delta(x, psi_meas))
+
+
+def test_harmonic_fit_recovers_coefficients_noise_free():
+    rng = np.random.default_rng(1)
+    for x in (X_TRUE, PAPER_EQ56.coefficients):
+        pm, pr = _pairs(x, rng.uniform(-np.pi, np.pi, 400))
+        cal = HarmonicCalibration.fit(pm, pr)
+        np.testing.assert_allclose(cal.coefficients, x, rtol=0, atol=1e-10)
+        assert cal.rms_residual < 1e-12
+        assert cal.n_samples == 400
+        assert cal.condition < 2.0  # uniform headings: cond ≈ √2
+        # Applying the fit reproduces the reference heading (eq. 15).
+        assert np.max(np.abs(wrap_pi(cal.apply(pm) - pr))) < 1e-10
+
+
+def test_harmonic_fit_with_noise_within_standard_errors():
+    rng = np.random.default_rng(2)
+    sigma = 0.02
+    pm = rng.uniform(-np.pi, np.pi, 3000)
+    pr = wrap_pi(pm + _delta(X_TRUE, pm) + rng.normal(0, sigma, pm.size))
+    cal = HarmonicCalibration.fit(pm, pr)
+    H = harmonic_regressor(pm)
+    se = sigma * np.sqrt(np.diag(np.linalg.inv(H.T @ H)))  # test-side reference only
+    assert np.all(np.abs(cal.coefficients - X_TRUE) < 5 * se)
+    assert cal.rms_residual == pytest.approx(sigma, rel=0.05)
+
+
+def test_paper_eq56_usage():
+    psi = np.linspace(-np.pi, np.pi, 13)
+    expected = (
+        psi
+        + 0.215264
+        + 0.100084 * np.sin(psi)
+        + 0.072486 * np.sin(2 * psi)
+        - 0.261612 * np.cos(psi)
+    )
+    np.testing.assert_allclose(PAPER_EQ56.apply(psi), wrap_pi(expected), atol=1e-15)
+    assert PAPER_EQ56.correction(0.0) == pytest.approx(0.215264 - 0.261612, abs=1e-15)
+
+
+def test_heading_coverage_closed_forms():
+    assert heading_coverage([0.3]) == 0.0
+    assert heading_coverage(np.radians([0, 90, 180, 270])) == pytest.approx(1.5 * np.pi, abs=1e-12)
+    assert heading_coverage(np.linspace(0.2, 1.2, 50)) == pytest.approx(1.0, abs=1e-12)
+    # Across the ±π cut: [170°, 190°] is a 20° arc, not 340°.
+    assert heading_coverage(np.radians([170, 180, -170])) == pytest.approx(
+        np.radians(20), abs=1e-12
+    )
+
+
+def test_guard_refuses_small_arc_and_ill_conditioning():
+    arc = np.linspace(0.0, np.radians(150), 200)
+    with pytest.raises(CalibrationError, match="cover 150.0°"):
+        HarmonicCalibration.fit(*_pairs(X_TRUE, arc))
+    wide = np.linspace(0.0, np.radians(200), 200)
+    cal = HarmonicCalibration.fit(*_pairs(X_TRUE, wide))
+    assert cal.coverage_rad >= MIN_COVERAGE_RAD
+    np.testing.assert_allclose(cal.coefficients, X_TRUE, atol=1e-10)
+    # Two clusters 180° apart pass the coverage test but not the conditioning bound.
+    rng = np.random.default_rng(3)
+    two = np.concatenate([rng.normal(0, 0.05, 100), rng.normal(np.pi, 0.05, 100)])
+    assert heading_coverage(two) >= MIN_COVERAGE_RAD
+    with pytest.raises(CalibrationError, match="ill-conditioned") as exc:
+        HarmonicCalibration.fit(*_pairs(X_TRUE, two))
+    assert isinstance(exc.value, ConfigError)
+    assert np.linalg.cond(harmonic_regressor(two)) > MAX_CONDITION
+
+
+def test_guard_refuses_too_few_and_one_heading():
+    with pytest.raises(CalibrationError, match="at least 10"):
+        HarmonicCalibration.fit(*_pairs(X_TRUE, np.linspace(-3, 3, 9)))
+    with pytest.raises(CalibrationError, match="cover 0.0°"):
+        HarmonicCalibration.fit(*_pairs(X_TRUE, np.full(50, 0.7)))
+    # NaN pairs are dropped, then counted against the minimum.
+    pm, pr = _pairs(X_TRUE, np.linspace(-3, 3, 20))
+    pr[:12] = np.nan
+    with pytest.raises(CalibrationError, match="got 8"):
+        HarmonicCalibration.fit(pm, pr)
+
+
+def test_harmonic_corrects_simulated_hard_and_soft_iron_swing():
+    # Level swing: horizontal field of 20 µT disturbed by in-plane hard and soft iron.
+    rng = np.random.default_rng(4)
+    psi_true = rng.uniform(-np.pi, np.pi, 720)
+    h_true = 20.0 * np.column_stack([np.cos(psi_true), -np.sin(psi_true)])
+    S = np.array([[1.06, 0.04], [0.04, 0.95]])
+    h_meas = h_true @ S.T + np.array([1.5, -0.8])
+    mag_b = np.column_stack([h_meas, np.full(psi_true.size, 40.0)])
+    psi_meas = magnetic_heading(mag_b)
+    raw = np.sqrt(np.mean(wrap_pi(psi_meas - psi_true) ** 2))
+    cal = HarmonicCalibration.fit(psi_meas, psi_true)
+    corrected = np.sqrt(np.mean(wrap_pi(cal.apply(psi_meas) - psi_true) ** 2))
+    assert raw > np.radians(3)
+    assert corrected < 0.05 * raw
+    assert cal.rms_residual == pytest.approx(corrected, rel=1e-9)
+
+
+# ------------------------------------------------------------------- GPS reference pairs
+
+
+def test_course_from_v_n():
+    course, speed = course_from_v_n([[1, 0, 0], [0, 2, 5], [-3, 0, 0], [0, -4, 0]])
+    np.testing.assert_allclose(course, [0, np.pi / 2, np.pi, -np.pi / 2], atol=1e-15)
+    np.testing.assert_allclose(speed, [1, 2, 3, 4])
+
+
+def test_reference_pairs_from_gps_interpolates_through_wrap():
+    omega, c0 = 0.05, 3.0  # course crosses +π → −π at t ≈ 2.8 s and again later
+    t_gps = np.arange(0.0, 101.0)
+    course = wrap_pi(c0 + omega * t_gps)
+    speed = np.full(t_gps.size, 10.0)
+    speed[40:51] = 2.0  # slow: course unusable
+    drop = np.isin(t_gps, [70.0, 71.0, 72.0])  # 4 s GPS gap
+    t_gps, course, speed = t_gps[~drop], course[~drop], speed[~drop]
+    t_mag = np.arange(-1.0, 101.05, 0.1)
+    psi_meas = np.linspace(-3, 3, t_mag.size)
+    pairs = reference_pairs_from_gps(t_mag, psi_meas, t_gps, course, speed)
+    t = pairs.t
+    assert np.max(np.abs(wrap_pi(pairs.psi_ref - (c0 + omega * t)))) < 1e-12
+    assert np.all(np.abs(pairs.psi_ref) <= np.pi)
+    assert t.min() >= 0.0 and t.max() <= 100.0
+    assert not np.any((t > 39.0) & (t < 51.0))  # bracketed by a slow fix
+    assert not np.any((t > 69.0) & (t < 73.0))  # inside the GPS gap
+    assert np.any((t > 38.0) & (t < 39.0)) and np.any((t > 2.5) & (t < 3.1))
+    np.testing.assert_array_equal(pairs.psi_meas, psi_meas[np.isin(t_mag, t)])
+    assert pairs.n_rejected == t_mag.size - t.size
+    # Turn-rate exclusion from the course change between fixes.
+    assert (
+        reference_pairs_from_gps(t_mag, psi_meas, t_gps, course, speed, max_yaw_rate=0.04).t.size
+        == 0
+    )
+    assert (
+        reference_pairs_from_gps(t_mag, psi_meas, t_gps, course, speed, max_yaw_rate=0.06).t.size
+        == t.size
+    )
+    # ... or from a measured yaw rate at the magnetometer times.
+    yaw_rate = np.where(t_mag < 50, 0.0, 1.0)
+    sub = reference_pairs_from_gps(
+        t_mag, psi_meas, t_gps, course, speed, max_yaw_rate=0.5, yaw_rate=yaw_rate
+    )
+    assert sub.t.max() < 50
+
+
+# ------------------------------------------------------------------------ online version
+
+
+def test_online_calibrator_refuses_then_fits_then_holds():
+    x2 = np.array([-0.1, 0.02, 0.0, 0.05, 0.01])
+    online = OnlineHarmonicCalibrator(window_s=100.0)
+    assert online.current().status == "none"
+    # Phase 1: headings within 90°: refused, no fit yet.
+    t1 = np.arange(0.0, 50.0, 0.1)
+    online.update(*_pairs(X_TRUE, np.radians(90) * t1 / 50.0), t1)
+    st = online.current()
+    assert st.status == "none" and st.calibration is None and "cover" in st.reason
+    # Phase 2: full turns: fitted, exactly the offline fit of the window.
+    t2 = np.arange(50.0, 150.0, 0.1)
+    pm2 = wrap_pi(2 * np.pi * t2 / 25.0)
+    online.update(*_pairs(X_TRUE, pm2), t2)
+    st = online.current()
+    assert st.status == "ok"
+    np.testing.assert_allclose(st.calibration.coefficients, X_TRUE, atol=1e-10)
+    assert st.n_window == np.count_nonzero(np.r_[t1, t2] >= t2[-1] - 100.0)
+    # Phase 3: straight driving with another distortion: once the window holds only
+    # that, the window is refused and the previous fit is kept.
+    t3 = np.arange(150.0, 300.0, 0.1)
+    online.update(*_pairs(x2, 0.3 + 0.01 * np.sin(t3)), t3)
+    st = online.current()
+    assert st.status == "held" and "previous fit" in st.reason
+    np.testing.assert_allclose(st.calibration.coefficients, X_TRUE, atol=1e-10)
+    np.testing.assert_allclose(online.apply(0.4), st.calibration.apply(0.4))
+    with pytest.raises(ValueError, match="non-decreasing"):
+        online.update(0.0, 0.0, 10.0)
+
+
+# --------------------------------------------------------------------- ellipsoid fits
+
+
+def _spd_sqrt(M):
+    lam, V = np.linalg.eigh(M)
+    return (V * np.sqrt(lam)) @ V.T
+
+
+def _unit_vectors(rng, n):
+    u = rng.normal(size=(n, 3))
+    return u / np.linalg.norm(u, axis=1, keepdims=True)
+
+
+B_TRUE = np.array([12.0, -7.0, 25.0])
+F_TRUE = 48.0
+
+
+def _full_data(rng, Ainv, n=1500, noise=0.2, n_outliers=15):
+    m = (F_TRUE * _unit_vectors(rng, n)) @ Ainv.T + B_TRUE + rng.normal(0, noise, (n, 3))
+    idx = rng.choice(n, n_outliers, replace=False)
+    m[idx] += rng.normal(0, 30.0, (n_outliers, 3))
+    return m
+
+
+@pytest.mark.parametrize(
+    "Ainv",
+    [
+        np.array([[1.08, 0.05, -0.03], [0.05, 0.93, 0.04], [-0.03, 0.04, 1.01]]),  # symmetric
+        np.array([[1.10, 0.08, 0.00], [-0.02, 0.90, 0.05], [0.04, 0.00, 1.05]]),  # general
+    ],
+)
+def test_ellipsoid_recovers_offset_and_soft_iron(Ainv):
+    rng = np.random.default_rng(10)
+    m = _full_data(rng, Ainv)
+    cal = fit_ellipsoid(m)
+    A = np.linalg.inv(Ainv)
+    W_true = _spd_sqrt(A.T @ A)  # only AᵀA is observable
+    W_true /= np.linalg.det(W_true) ** (1 / 3)
+    F_expected = F_TRUE / np.linalg.det(_spd_sqrt(A.T @ A)) ** (1 / 3)
+    assert np.linalg.norm(cal.offset - B_TRUE) < 0.01 * np.linalg.norm(B_TRUE)
+    assert np.linalg.norm(cal.W - W_true) < 0.01 * np.linalg.norm(W_true)
+    assert cal.field_strength == pytest.approx(F_expected, rel=2e-3)
+    np.testing.assert_allclose(cal.W, cal.W.T, atol=1e-15)
+    assert np.linalg.det(cal.W) == pytest.approx(1.0, rel=1e-12)
+    q = cal.quality
+    assert not q.planar and q.n_outliers >= 15 and q.sphere_coverage > 0.9
+    assert q.norm_spread_after < 0.1 * q.norm_spread_before
+    assert q.norm_rms < 0.3  # ≈ the 0.2 µT noise
+    assert q.offset_std_max < 0.1
+    # The corrected norm of the inliers equals the field strength.
+    norms = np.linalg.norm(cal.apply(m), axis=1)
+    assert np.median(np.abs(norms - cal.field_strength)) < 0.3
+
+
+def test_ellipsoid_exact_on_noise_free_data():
+    rng = np.random.default_rng(11)
+    Ainv = np.array([[1.2, 0.1, 0.0], [0.1, 0.85, -0.05], [0.0, -0.05, 1.0]])
+    m = (F_TRUE * _unit_vectors(rng, 200)) @ Ainv.T + B_TRUE
+    cal = fit_ellipsoid(m)
+    W_true = np.linalg.inv(Ainv) / np.linalg.det(np.linalg.inv(Ainv)) ** (1 / 3)
+    np.testing.assert_allclose(cal.offset, B_TRUE, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(cal.W, W_true, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(np.linalg.norm(cal.apply(m), axis=1), cal.field_strength, rtol=1e-10)
+
+
+def test_hard_iron_sphere_fit():
+    rng = np.random.default_rng(12)
+    m = _full_data(rng, np.eye(3), n=400, noise=0.2, n_outliers=4)
+    cal = fit_hard_iron(m)
+    assert np.linalg.norm(cal.offset - B_TRUE) < 0.01 * np.linalg.norm(B_TRUE)
+    assert cal.radius == pytest.approx(F_TRUE, rel=0.01)
+    np.testing.assert_allclose(cal.apply(m), m - cal.offset)
+    assert isinstance(cal, HardIronCalibration) and cal.plane_normal is None
+
+
+def _level_data(rng, n=600, noise=0.1, S2=None, b=B_TRUE, psi=None):
+    """A level vehicle turning: horizontal field 20 µT, vertical 42 µT."""
+    psi = rng.uniform(-np.pi, np.pi, n) if psi is None else psi
+    m_true = np.column_stack([20.0 * np.cos(psi), -20.0 * np.sin(psi), np.full(psi.size, 42.0)])
+    Ainv = np.eye(3)
+    if S2 is not None:
+        Ainv[:2, :2] = S2
+    return m_true @ Ainv.T + b + rng.normal(0, noise, (psi.size, 3))
+
+
+def test_planar_data_in_plane_terms_recovered_vertical_not_hallucinated():
+    rng = np.random.default_rng(13)
+    S2 = np.array([[1.10, 0.06], [0.06, 0.92]])
+    m = _level_data(rng, S2=S2)
+    cal = fit_ellipsoid(m)
+    q = cal.quality
+    assert q.planar and q.thickness_ratio < 0.05
+    assert any("planar data" in note and "fixed at 0" in note for note in q.notes)
+    np.testing.assert_allclose(np.abs(cal.plane_normal), [0, 0, 1], atol=1e-3)
+    assert np.linalg.norm(cal.offset[:2] - B_TRUE[:2]) < 0.01 * np.linalg.norm(B_TRUE[:2])
+    assert abs(cal.offset[2]) < 0.05  # true 30 µT is unobservable: 0, not an invented value
+    A2 = np.linalg.inv(S2)
+    W2_true = A2 / np.sqrt(np.linalg.det(A2))
+    assert np.linalg.norm(cal.W[:2, :2] - W2_true) < 0.01 * np.linalg.norm(W2_true)
+    assert cal.W[2, 2] == pytest.approx(1.0, abs=1e-3)
+    assert cal.field_strength == pytest.approx(20.0 * np.sqrt(np.linalg.det(S2)), rel=2e-3)
+    # Level heading after calibration is right to the noise level (0.1 µT / 20 µT ≈ 0.3°).
+    h_true = (m - B_TRUE)[:, :2] @ A2.T  # the undisturbed horizontal field (plus noise)
+    psi_ref = magnetic_heading(np.column_stack([h_true, m[:, 2]]))
+    err = wrap_pi(magnetic_heading(cal.apply(m)) - psi_ref)
+    assert np.sqrt(np.mean(err**2)) < np.radians(0.3)
+    # With a prior the vertical offset is the prior's, still not fitted.
+    cal_p = fit_ellipsoid(m, prior_offset=[0.0, 0.0, 30.0])
+    assert cal_p.offset[2] == pytest.approx(30.0, abs=0.05)
+    assert any("prior_offset" in note for note in cal_p.quality.notes)
+    # A forced full fit refuses planar data instead of returning a vertical offset.
+    with pytest.raises(CalibrationError, match="planar"):
+        fit_ellipsoid(m, mode="full")
+    # Hard iron on the same planar data: circle in the plane.
+    hi = fit_hard_iron(_level_data(rng))
+    assert hi.quality.planar
+    assert np.linalg.norm(hi.offset[:2] - B_TRUE[:2]) < 0.01 * np.linalg.norm(B_TRUE[:2])
+    assert abs(hi.offset[2]) < 0.05
+    assert hi.radius == pytest.approx(20.0, rel=0.01)
+
+
+def test_nan_samples_dropped_and_counted():
+    rng = np.random.default_rng(14)
+    m = _full_data(rng, np.eye(3), n=500, n_outliers=0)
+    m[::10, 1] = np.nan
+    cal = fit_ellipsoid(m)
+    assert cal.quality.n_nan_dropped == 50 and cal.quality.n_samples == 450
+    assert np.linalg.norm(cal.offset - B_TRUE) < 0.01 * np.linalg.norm(B_TRUE)
+    m[:300] = np.nan
+    with pytest.raises(CalibrationError, match="NaN"):
+        fit_ellipsoid(m)
+
+
+def test_bad_inputs_refused():
+    rng = np.random.default_rng(15)
+    full = _full_data(rng, np.eye(3), n=100, n_outliers=0)
+    with pytest.raises(CalibrationError, match="at least 10"):
+        fit_hard_iron(full[:9])
+    with pytest.raises(CalibrationError, match="at least 30"):
+        fit_ellipsoid(full[:29])
+    with pytest.raises(CalibrationError, match="zero field"):
+        fit_ellipsoid(np.zeros((100, 3)))
+    one = np.array([20.0, 1.0, 40.0]) + rng.normal(0, 0.05, (100, 3))
+    for fit in (fit_ellipsoid, fit_hard_iron):
+        with pytest.raises(CalibrationError, match="one orientation"):
+            fit(one)
+    line = np.outer(np.linspace(-1, 1, 100), [10.0, 20.0, 5.0]) + [5.0, 0.0, 0.0]
+    with pytest.raises(CalibrationError, match="line"):
+        fit_ellipsoid(line)
+    arc = _level_data(rng, psi=np.linspace(0, np.radians(120), 200))
+    with pytest.raises(CalibrationError, match="cover"):
+        fit_ellipsoid(arc)
+    with pytest.raises(ValueError, match="mode"):
+        fit_ellipsoid(full, mode="sphere")
+    with pytest.raises(ValueError, match="mag_b"):
+        fit_ellipsoid(full[:, :2])
+
+
+# --------------------------------------------------------------------- calibration files
+
+
+def _ellipsoid_cal():
+    rng = np.random.default_rng(20)
+    return fit_ellipsoid(_full_data(rng, np.diag([1.05, 0.95, 1.0]), n=300, n_outliers=0))
+
+
+def test_calfile_round_trips(tmp_path):
+    rng = np.random.default_rng(21)
+    harmonic = HarmonicCalibration.fit(*_pairs(X_TRUE, rng.uniform(-np.pi, np.pi, 100)))
+    ell = _ellipsoid_cal()
+    planar = fit_ellipsoid(_level_data(rng))
+    hard = fit_hard_iron(_full_data(rng, np.eye(3), n=100, n_outliers=0))
+    for cal in (harmonic, ell, planar, hard, PAPER_EQ56):
+        path = tmp_path / "cal.json"
+        save_calibration(path, cal, t_start=1.5, t_end=99.0)
+        doc = json.loads(path.read_text())
+        assert doc["format"] == "mponav-magcal" and doc["version"] == 1
+        assert doc["units"] == {"mag": "uT", "angles": "rad"}
+        assert doc["created_by"].startswith("mponav ")
+        assert doc["data_span"]["t_start"] == 1.5
+        back = load_calibration(path)
+        assert type(back) is type(cal)
+        if isinstance(cal, HarmonicCalibration):
+            np.testing.assert_array_equal(back.coefficients, cal.coefficients)
+            assert back.n_samples == cal.n_samples
+            assert doc["method"] == "harmonic"
+        else:
+            x = rng.normal(size=(5, 3)) * 40
+            np.testing.assert_array_equal(apply_to_mag(back, x), cal.apply(x))
+            assert back.quality == cal.quality
+            assert (back.plane_normal is None) == (cal.plane_normal is None)
+    assert json.loads(path.read_text())["quality"]["condition"] is None  # eq. 56 has no fit
+
+
+def _write(path, doc):
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def test_calfile_refuses_wrong_files(tmp_path):
+    good = tmp_path / "good.json"
+    save_calibration(good, _ellipsoid_cal())
+    doc = json.loads(good.read_text())
+    cases = {
+        "format": ({**doc, "format": "other"}, "format"),
+        "version": ({**doc, "version": 2}, "version 2"),
+        "units": ({**doc, "units": {"mag": "nT", "angles": "rad"}}, "units.mag"),
+        "angles": ({**doc, "units": {"mag": "uT", "angles": "deg"}}, "units.angles"),
+        "missing": (
+            {**doc, "coefficients": {k: v for k, v in doc["coefficients"].items() if k != "W"}},
+            "coefficients.W",
+        ),
+        "no_span": ({k: v for k, v in doc.items() if k != "data_span"}, "data_span"),
+        "method": ({**doc, "method": "magic"}, "method"),
+        "notspd": (
+            {
+                **doc,
+                "coefficients": {**doc["coefficients"], "W": [[1, 0, 0], [0, -1, 0], [0, 0, 1]]},
+            },
+            "positive definite",
+        ),
+    }
+    for name, (bad, message) in cases.items():
+        path = _write(tmp_path / f"{name}.json", bad)
+        with pytest.raises(CalibrationFileError, match=message) as exc:
+            load_calibration(path)
+        assert str(path) in str(exc.value)
+        assert isinstance(exc.value, ConfigError)
+    (tmp_path / "broken.json").write_text("{not json")
+    with pytest.raises(CalibrationFileError, match="broken.json"):
+        load_calibration(tmp_path / "broken.json")
+    with pytest.raises(CalibrationFileError, match="not found"):
+        load_calibration(tmp_path / "absent.json")
+    # A file in nT is fine when the data are in nT.
+    assert isinstance(
+        load_calibration(_write(tmp_path / "nt.json", cases["units"][0]), mag_unit="nT"),
+        EllipsoidCalibration,
+    )
+
+
+def test_apply_to_mag_refuses_heading_calibration():
+    with pytest.raises(ConfigError, match="headings"):
+        apply_to_mag(PAPER_EQ56, np.ones((2, 3)))
