@@ -10,6 +10,11 @@ machines are noisy.
 
 from __future__ import annotations
 
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")  # as the command line does: the matrices are tiny
+
 import argparse
 import time
 import warnings

@@ -1,3 +1,9 @@
+import os
+
+# one BLAS thread, as the command line uses (see mponav/cli/__init__.py): small matrices
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 import warnings
 
 import pytest

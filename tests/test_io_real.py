@@ -282,6 +282,7 @@ def test_ansfl_offsets_of_all_dots_agree_with_their_synchronised_clocks(ansfl_do
         if f is None:
             pytest.skip(f"real data absent: {folder}/Xsens DOT{dot}_*.csv")
         log = read_log(f, format="ansfl")
+        assert log.meta["dot"] == dot
         expect = ansfl_dot1.meta["clock_offset_s"] + (_dot_start_us(f) - _dot_start_us(f1)) * 1e-6
         assert abs(log.meta["clock_offset_s"] - expect) < 0.01, dot
 

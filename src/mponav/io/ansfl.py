@@ -397,8 +397,12 @@ def read_ansfl(
     if offset_signal not in ("rate", "attitude"):
         raise ValueError(f"offset_signal must be 'rate' or 'attitude', got {offset_signal!r}")
     dot_file, air_file = _session_files(path, int(dot))
+    m = re.search(r"DOT(\d+)_", dot_file.name)
+    dot = int(m.group(1)) if m else int(dot)  # a DOT file given by path names its unit
     cols = read_dot_csv(dot_file)
     air = read_airdata(air_file)
+    idx, n_reordered, n_dup = _util.repair_time_order(air["time"])
+    air = {k: (v[idx] if isinstance(v, np.ndarray) else v) for k, v in air.items()}
     n = len(cols["SampleTimeFine"])
     if clock == "index":
         t_dot = np.arange(n) / DOT_RATE_HZ
@@ -434,6 +438,8 @@ def read_ansfl(
         "licence": LICENCE,
         "credit": CREDIT,
     }
+    if n_reordered or n_dup:
+        meta["timestamp_repairs"] = {"airdata": {"reordered": n_reordered, "duplicates_dropped": n_dup}}
 
     # Uninitialised (all-zero) and non-finite DOT records are dropped before timing checks.
     bad = _util.zero_rows(gyr, acc)
