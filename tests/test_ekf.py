@@ -91,3 +91,20 @@ def test_ekf_accuracy_on_simulated_scenarios(sim_logs, scenario):
     mae = _mae(log, EkfAhrs().run(log))
     assert mae[0] < 0.5 and mae[1] < 0.5, mae
     assert mae[2] < 2.0, mae
+
+
+def test_vector_mag_calibration_is_applied_once_in_the_shared_preparation(sim_logs, short_car):
+    """``run(log, mag_cal=...)`` feeds calibrated readings; the log itself is untouched."""
+    from mponav.calibration import fit_hard_iron
+    from mponav.estimators.common import prepare_run
+    from mponav.estimators.mpo import MpoAhrs
+
+    cal = fit_hard_iron(sim_logs["car"].mag.mag_b)  # the full drive covers the circle
+    raw = short_car.mag.mag_b.copy()
+    _, notes, used = prepare_run(EkfAhrs().params, short_car, cal)
+    np.testing.assert_allclose(used.mag.mag_b, raw - cal.offset, atol=1e-12)
+    np.testing.assert_array_equal(short_car.mag.mag_b, raw)
+    assert any("calibration applied" in n for n in notes)
+    for est in (EkfAhrs(), MpoAhrs()):
+        out = est.run(short_car.slice_time(0, 15.0), mag_cal=cal)
+        assert np.isfinite(out.q_wxyz).all()

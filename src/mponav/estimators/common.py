@@ -85,7 +85,8 @@ def stream_notes(log, params) -> list[str]:
 
 
 def prepare_run(params, log, mag_cal=None):
-    """Parameters completed for this log (declination) and the notes a user should see."""
+    """Parameters completed for this log (declination), the notes a user should see, and
+    the log to run on (with ``mag_cal`` applied to the magnetometer)."""
     if log.imu is None or len(log.imu) < 2:
         raise MissingStreamError("an AHRS needs an IMU stream with at least 2 samples")
     notes = stream_notes(log, params)
@@ -100,8 +101,24 @@ def prepare_run(params, log, mag_cal=None):
             f"{params.mag_learn_samples} magnetometer samples (an undisturbed start is assumed)"
         )
     if mag_cal is not None:
-        notes.append(f"magnetometer calibration applied: {getattr(mag_cal, 'method', 'calibration')}")
-    return params, notes
+        log = calibrated_log(log, mag_cal)
+        notes.append(f"magnetometer calibration applied: {type(mag_cal).__name__}")
+    return params, notes, log
+
+
+def calibrated_log(log, mag_cal):
+    """A shallow copy of ``log`` whose magnetometer readings went through a vector
+    calibration (ellipsoid or hard-iron); the log itself is left as it was."""
+    import copy
+
+    from mponav.calibration import apply_to_mag
+    from mponav.log import MagStream
+
+    if log.mag is None:
+        return log
+    out = copy.copy(log)
+    out.mag = MagStream(log.mag.t, apply_to_mag(mag_cal, log.mag.mag_b), log.mag.unit)
+    return out
 
 
 def progress_chunks(n: int, progress, desc: str = "", chunk: int = 20000):

@@ -193,10 +193,10 @@ class EkfAhrs:
         return self.state[core.S_Q : core.S_Q + 4].copy()
 
     def run(self, log, *, progress=False, mag_cal=None) -> Estimate:
-        params, notes = prepare_run(self.params, log, mag_cal)
+        params, notes, log = prepare_run(self.params, log, mag_cal)
         self.params_used = params
         p = params.to_array()
-        arrays = core.stream_arrays(log if mag_cal is None else mag_cal.apply_log(log))
+        arrays = core.stream_arrays(log)
         t = arrays[0]
         n = len(t)
         q_out, b_out, pd_out = np.empty((n, 4)), np.empty((n, 3)), np.empty((n, 6))

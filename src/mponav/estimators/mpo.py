@@ -44,7 +44,7 @@ G_VALID = 0
 G_FN_USED = 1  # 3
 G_COURSE_USED = 4
 G_FN_NOW = 5  # 3
-G_COURSE_NOW = 6 + 2  # 1 (slot 8)
+G_COURSE_NOW = 8
 G_HC_USED = 9  # course row tilt terms (2)
 G_HC_NOW = 11  # 2
 G_MN_NOW = 13  # 3, field in NED from the last accepted magnetometer sample
@@ -383,10 +383,10 @@ class MpoAhrs:
         return self.state[core.S_Q : core.S_Q + 4].copy()
 
     def run(self, log, *, progress=False, mag_cal=None) -> Estimate:
-        ahrs, notes = prepare_run(self.params.ahrs, log, mag_cal)
+        ahrs, notes, log = prepare_run(self.params.ahrs, log, mag_cal)
         params = self.params.replace(ahrs=ahrs)
         self.params_used = params
-        arrays = core.stream_arrays(log if mag_cal is None else mag_cal.apply_log(log))
+        arrays = core.stream_arrays(log)
         t = arrays[0]
         n = len(t)
         med = lambda x, d: float(np.median(np.diff(x))) if x is not None and len(x) > 1 else d  # noqa: E731
