@@ -3,6 +3,7 @@ status 2 for broken inputs, and a few short end-to-end runs with the real simula
 
 from __future__ import annotations
 
+import argparse
 import csv
 import json
 import subprocess
@@ -271,9 +272,11 @@ def test_parser_has_every_command():
     minimal = {"demo": [], "simulate": ["car", "--out", "d"], "run": ["L", "-m", "x", "-o", "o"],
                "compare": ["L", "-m", "x"], "convert": ["a", "b"]}
     parser = cli.build_parser()
-    for name, cmd in cli.COMMANDS.items():
-        ns = parser.parse_args([name, *minimal.get(name, [])])
-        assert ns._handler is cmd.handler
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    assert set(sub.choices) == set(cli.COMMANDS)
+    for name, args in minimal.items():
+        ns = parser.parse_args([name, *args])
+        assert ns._handler is cli.COMMANDS[name].handler
 
 
 # ---- broken native logs on disk (the reader raises, the CLI must surface it) ---------------
@@ -451,7 +454,8 @@ def test_demo_runs_every_available_method(capsys, tmp_path, monkeypatch):
     out_dir = tmp_path / "demo"
     code, out, err = run_cli(capsys, "demo", "--out", str(out_dir))
     assert code == 0, err
-    methods = estimators.available_methods()
+    methods = [m for m in cli.DEMO_METHODS if m in estimators.available_methods()]
+    assert {"ekf", "mpo", "mpo-paper"} <= set(methods)
     for scenario in ("car", "flight"):
         rep = json.loads((out_dir / scenario / "report.json").read_text())
         assert sorted(rep["methods"]) == sorted(methods)

@@ -36,7 +36,7 @@ S_B = 4  # gyro bias, 3 (rad/s)
 S_T = 7  # time of the last IMU sample
 S_GYR = 8  # last gyro sample, 3 (applies over [t_k, t_k+1))
 S_INIT = 11  # 1 once initialised
-S_YAW_OK = 12  # 1 once yaw came from a magnetometer or a GPS course
+S_YAW_OK = 12  # heading source so far: 0 none, 1 magnetometer, 2 GPS course (YAW_FROM_*)
 S_ACC_SUM = 13  # 3, accelerometer samples summed since the last gravity update
 S_ACC_N = 16
 S_ACC_T = 17  # time of the last gravity update
@@ -104,7 +104,11 @@ P_USE_MAG = 24
 P_USE_ZARU = 25
 P_REST_SPEED = 26
 P_ZARU_SIG_MIN = 27
-PARAM_SIZE = 28
+P_COURSE_REALIGN = 28
+PARAM_SIZE = 29
+
+YAW_FROM_MAG = 1.0
+YAW_FROM_COURSE = 2.0
 
 ACC_COMP_MODES = {"off": 0, "body-velocity": 1, "gps-difference": 2}
 
@@ -172,6 +176,12 @@ class AhrsParams:
     rest_speed_m_s: float = 0.2
     #: floor on the zero-rate measurement std (engine vibration, wind), rad/s
     zero_rate_sigma_min_rad_s: float = math.radians(0.01)
+    #: the first GPS course after a heading that came from the magnetometer alone replaces
+    #: that heading (a jump, not a filtered update) when the course is the better source
+    #: (``course_sigma_rad < mag_heading_sigma_rad``): an uncalibrated magnetometer starts
+    #: the heading tens of degrees off, and an error that large couples into roll and pitch
+    #: through the acceleration compensation as soon as the vehicle accelerates
+    course_realign: bool = True
 
     def __post_init__(self):
         if self.acc_compensation not in ACC_COMP_MODES:
@@ -222,6 +232,7 @@ class AhrsParams:
         p[P_USE_ZARU] = float(self.use_zero_rate_update)
         p[P_REST_SPEED] = self.rest_speed_m_s
         p[P_ZARU_SIG_MIN] = self.zero_rate_sigma_min_rad_s
+        p[P_COURSE_REALIGN] = float(self.course_realign)
         return p
 
 
@@ -247,7 +258,7 @@ def core_init(s, p, t, gyr_b, acc_b, mags, gps):
     s[S_B : S_B + 3] = 0.0
     s[S_T] = t
     s[S_INIT] = 1.0
-    s[S_YAW_OK] = 1.0 if has_mag else 0.0
+    s[S_YAW_OK] = YAW_FROM_MAG if has_mag else 0.0
     s[S_ACC_T] = t
     s[S_MAG_NORM] = p[P_MAG_REF_NORM]
     s[S_MAG_DIP] = p[P_MAG_REF_DIP]
@@ -411,10 +422,22 @@ def course_meas(s, p, t, C_nb, course):
 
 
 @njit(cache=True)
-def yaw_reset(s, nu):
-    """First heading source after a start without one: jump the yaw instead of filtering."""
+def yaw_reset(s, nu, source=YAW_FROM_MAG):
+    """First heading source after a start without one (or the first course after a
+    magnetometer-only heading, see :func:`course_realign`): jump the yaw instead of
+    filtering."""
     s[S_Q : S_Q + 4] = rotate_yaw(s[S_Q : S_Q + 4].copy(), nu)
-    s[S_YAW_OK] = 1.0
+    s[S_YAW_OK] = source
+
+
+@njit(cache=True)
+def course_realign(s, p):
+    """True when this GPS course should set the heading outright: no heading yet, or
+    the heading came from the magnetometer only and the course is the better source."""
+    if s[S_YAW_OK] == 0.0:
+        return True
+    return (p[P_COURSE_REALIGN] > 0.0 and s[S_YAW_OK] == YAW_FROM_MAG
+            and p[P_SIG_COURSE] < p[P_SIG_MAG])
 
 
 @njit(cache=True)

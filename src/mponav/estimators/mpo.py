@@ -37,7 +37,8 @@ from mponav.estimators.base import Estimate
 from mponav.estimators.common import prepare_run, progress_chunks
 from mponav.models import ahrs as model
 
-__all__ = ["MpoParams", "MpoAhrs", "mpo_step", "nav_gain", "body_gain"]
+__all__ = ["MpoParams", "MpoAhrs", "MpoPaperAhrs", "mpo_step", "nav_gain", "body_gain",
+           "current_margin", "mpo_reference_run"]
 
 # gain-schedule state slots
 G_VALID = 0
@@ -53,7 +54,9 @@ G_MAG_ON = 17  # 1 once a magnetometer update has happened (channel active)
 G_MAG_USED = 18
 G_REST_NOW = 19  # 1 while the zero-rate channel is active
 G_REST_USED = 20
-GAIN_STATE_SIZE = 22
+G_MARGIN_USED = 21  # degree of stability the gain was designed for, 1/s
+G_T0 = 22  # time of initialisation (start of the start-up schedule)
+GAIN_STATE_SIZE = 24
 
 # schedule / sampling parameter slots
 M_ANGLE = 0
@@ -62,7 +65,14 @@ M_DT_ACC = 2
 M_DT_MAG = 3
 M_DT_GPS = 4
 M_DT_CAP = 5
-MP_SIZE = 6
+M_MARGIN0 = 6  # start-up degree of stability added at t0, 1/s
+M_MARGIN_SS = 7  # steady-state degree of stability, 1/s
+M_MARGIN_TAU = 8  # decay time of the start-up part, s
+M_MARGIN_TOL = 9  # recompute when the margin moved by this fraction
+MP_SIZE = 10
+
+#: below this (1/s) the start-up part of the margin is dropped: the gain is the steady design
+MARGIN_FLOOR = 1e-3
 
 N_CH = 8  # gain columns: gravity x/y/z (NED), magnetic heading, GPS course, zero rate x/y/z
 
@@ -86,6 +96,21 @@ class MpoParams:
     recompute_norm_tol: float = 0.10
     #: the correction interval of a channel is capped at this many nominal intervals
     dt_cap_factor: float = 3.0
+    #: prescribed degree of stability σ, 1/s, in steady state: the gain is designed for
+    #: ``F + σI`` (cost weight ``e^{+2στ}``), so the error dynamics ``F − LH`` decay at least
+    #: like ``e^{−σt}``.  0 is the paper's design (the dual LQR weights as they are).
+    stability_margin: float = 0.0
+    #: start-up schedule: ``σ(t) = σ_ss + σ₀ e^{−(t − t₀)/τ}`` with σ₀ this value (1/s).
+    #: A steady-state gain has no memory of the initial uncertainty, so from a cold start
+    #: (gyro bias unknown by 0.3°/s, heading from an uncalibrated magnetometer) it converges
+    #: on the slow time constants of the steady problem (a minute or more for the bias).
+    #: A decaying margin converges fast first and ends on the paper's gain, like the
+    #: initialisation ramp of fixed-gain AHRS filters.  0 switches it off (``mpo-paper``).
+    startup_margin: float = 0.1
+    #: τ of the start-up schedule, s
+    startup_tau_s: float = 30.0
+    #: recompute the gain when σ(t) has moved by this fraction of the σ it was designed for
+    margin_tol: float = 0.25
 
     def __post_init__(self):
         if not (math.isfinite(self.horizon_s) and self.horizon_s > 0):
@@ -94,6 +119,14 @@ class MpoParams:
             raise ConfigError(f"n_terms must be an integer >= 1, got {self.n_terms!r}")
         if self.alpha < 0:
             raise ConfigError(f"alpha must be >= 0, got {self.alpha!r}")
+        for name in ("stability_margin", "startup_margin"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ConfigError(f"{name} must be a finite number >= 0 [1/s], got {v!r}")
+        if not (math.isfinite(self.startup_tau_s) and self.startup_tau_s > 0):
+            raise ConfigError(f"startup_tau_s must be > 0, got {self.startup_tau_s!r}")
+        if not (0 < self.margin_tol < 1):
+            raise ConfigError(f"margin_tol must be in (0, 1), got {self.margin_tol!r}")
 
     @classmethod
     def from_options(cls, **kw) -> "MpoParams":
@@ -122,10 +155,22 @@ def _angle_moved(a, b, angle):
 
 
 @njit(cache=True)
+def current_margin(s, gs, mp):
+    """The prescribed degree of stability σ(t) (1/s) at the last sample time."""
+    extra = mp[M_MARGIN0] * math.exp(-(s[core.S_T] - gs[G_T0]) / mp[M_MARGIN_TAU])
+    if extra < MARGIN_FLOOR:
+        extra = 0.0
+    return mp[M_MARGIN_SS] + extra
+
+
+@njit(cache=True)
 def mpo_needs_gain(s, gs, mp):
     """True when the linearisation moved far enough from the one the gain was made for."""
     if s[core.S_INIT] == 0.0:
         return False
+    used = gs[G_MARGIN_USED]
+    if abs(current_margin(s, gs, mp) - used) > mp[M_MARGIN_TOL] * max(used, MARGIN_FLOOR):
+        return True
     if (gs[G_VALID] == 0.0 or gs[G_COURSE_NOW] != gs[G_COURSE_USED]
             or gs[G_MAG_ON] != gs[G_MAG_USED] or gs[G_REST_NOW] != gs[G_REST_USED]):
         return True
@@ -164,6 +209,7 @@ def _cap(dt, nominal, factor):
 @njit(cache=True)
 def mpo_init(s, gs, p, t, gyr, acc, mags, gps):
     core.core_init(s, p, t, gyr, acc, mags, gps)
+    gs[G_T0] = t
     gs[G_FN_NOW : G_FN_NOW + 3] = 0.0
     gs[G_FN_NOW + 2] = -p[core.P_G]
 
@@ -183,8 +229,8 @@ def mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps):
             nu, H, r, dtc = core.course_meas(s, p, t, C, gps[i, 4])
             gs[G_HC_NOW] = H[0, 0]
             gs[G_HC_NOW + 1] = H[0, 1]
-            if s[core.S_YAW_OK] == 0.0:
-                core.yaw_reset(s, nu)
+            if core.course_realign(s, p):
+                core.yaw_reset(s, nu, core.YAW_FROM_COURSE)
                 C = model.dcm_from_quat(s[core.S_Q : core.S_Q + 4])
                 continue
             scale = core.gate_scale(nu * nu / r, p[core.P_GATE_HEADING])
@@ -266,14 +312,20 @@ PSEUDO_HEADING_R = 1e6
 
 
 def body_gain(params: MpoParams, C_nb, f_n, m_n, course_active, dt_acc, dt_mag, dt_gps,
-              has_mag=True, rest=False):
+              has_mag=True, rest=False, margin=None):
     """The observer gain ``L`` (6 × channels) at attitude ``C_nb`` in the model's own
     coordinates (body-axis bias, body-axis gravity residual), straight from
-    :func:`mponav.mpo.observer_gain`."""
+    :func:`mponav.mpo.observer_gain`.
+
+    ``margin`` σ (1/s; default ``params.stability_margin``): the design model is
+    ``F + σI``, so ``F − LH`` has every eigenvalue left of ``−σ``; ``F + σI`` is unstable
+    (the integrators move to ``+σ``), so the data weighting becomes ``alpha + σ``."""
     from mponav.mpo import observer_gain
 
     a = params.ahrs
+    sigma = params.stability_margin if margin is None else float(margin)
     F, H, chans = linearisation(C_nb, f_n, m_n, course_active, a.mag_heading_only, rest)
+    F = F + sigma * np.eye(F.shape[0])
     Q = model.process_noise_density(a.gyro_arw_rad_sqrt_s, a.gyro_bias_rw_rad_s_sqrt_s)
     r = [a.acc_sigma_m_s2**2 * dt_acc] * 3
     r.append(a.mag_heading_sigma_rad**2 * dt_mag if has_mag else PSEUDO_HEADING_R)
@@ -283,17 +335,18 @@ def body_gain(params: MpoParams, C_nb, f_n, m_n, course_active, dt_acc, dt_mag, 
         r += [max(a.gyro_arw_rad_sqrt_s**2, a.zero_rate_sigma_min_rad_s**2 * dt_acc)] * 3
     L, info = observer_gain(
         F, H, Q, np.diag(r), horizon=params.horizon_s, n_terms=int(params.n_terms),
-        alpha=params.alpha, return_info=True,
+        alpha=params.alpha + sigma, return_info=True,
     )
+    info["margin"] = sigma
     return L, chans, info
 
 
 def nav_gain(params: MpoParams, C_nb, f_n, m_n, course_active, dt_acc, dt_mag, dt_gps,
-             has_mag=True, rest=False):
+             has_mag=True, rest=False, margin=None):
     """``L̃ = T L M⁻¹`` (6 × 5): the gain in NED coordinates, invariant under attitude
     changes that leave the linearisation's invariants (f_n, heading rows) alone."""
     L, chans, info = body_gain(params, C_nb, f_n, m_n, course_active, dt_acc, dt_mag, dt_gps,
-                               has_mag, rest)
+                               has_mag, rest, margin)
     Lt = np.zeros((6, N_CH))
     # rows: bias body → NED; columns: gravity residual body → NED (ν_n = C ν_b, so L M⁻¹ = L Cᵀ)
     Lb = L.copy()
@@ -347,6 +400,10 @@ class MpoAhrs:
         mp[M_DT_MAG] = mag_dt
         mp[M_DT_GPS] = gps_dt
         mp[M_DT_CAP] = self.params.dt_cap_factor
+        mp[M_MARGIN0] = self.params.startup_margin
+        mp[M_MARGIN_SS] = self.params.stability_margin
+        mp[M_MARGIN_TAU] = self.params.startup_tau_s
+        mp[M_MARGIN_TOL] = self.params.margin_tol
         return mp
 
     def _update_gain(self, params_used: MpoParams) -> None:
@@ -358,8 +415,10 @@ class MpoAhrs:
         course = gs[G_COURSE_NOW] > 0
         t0 = time.perf_counter()
         rest = gs[G_REST_NOW] > 0
+        margin = current_margin(s, gs, mp)
         self.Lt, info = nav_gain(params_used, C, f_n, m_n, course, mp[M_DT_ACC], mp[M_DT_MAG],
-                                 mp[M_DT_GPS], has_mag, rest)
+                                 mp[M_DT_GPS], has_mag, rest, margin)
+        gs[G_MARGIN_USED] = margin
         self.gain_seconds += time.perf_counter() - t0
         self.last_gain_info = info
         self.cond_max = max(self.cond_max, float(info.get("cond_Omega", 0.0)))
@@ -413,4 +472,52 @@ class MpoAhrs:
             "gain_seconds": self.gain_seconds,
             "cond_Omega_max": self.cond_max,
         }
-        return Estimate("mpo", t, q_out, runtime, extra={"gyro_bias_b": b_out}, info=info)
+        info["startup_margin"] = params.startup_margin
+        return Estimate(self.name, t, q_out, runtime, extra={"gyro_bias_b": b_out}, info=info)
+
+    def get_state(self):
+        """Everything ``step`` needs to continue (filter state, gain schedule, gain)."""
+        return (self.state.copy(), self.gain_state.copy(), self.Lt.copy(), self._mp.copy())
+
+    def set_state(self, saved) -> None:
+        s, gs, Lt, mp = saved
+        self.state, self.gain_state, self.Lt, self._mp = s.copy(), gs.copy(), Lt.copy(), mp.copy()
+
+
+class MpoPaperAhrs(MpoAhrs):
+    """The MPO exactly as the paper designs it: one fixed design (``startup_margin = 0``,
+    no start-up schedule), the gain still following the linearisation."""
+
+    name = "mpo-paper"
+
+    def __init__(self, params: MpoParams | None = None):
+        super().__init__(params if params is not None else MpoParams(startup_margin=0.0))
+
+    @classmethod
+    def from_options(cls, **kw) -> "MpoPaperAhrs":
+        return cls(MpoParams.from_options(**{"startup_margin": 0.0, **kw}))
+
+
+def mpo_reference_run(log, params: MpoParams | None = None) -> np.ndarray:
+    """The batch run written as a plain Python loop over the uncompiled step and schedule
+    (``.py_func``), re-deciding the gain before every sample; the tests compare the compiled
+    chunked kernel against it (same quaternions to rounding)."""
+    est = MpoAhrs(params)
+    ahrs, _, log = prepare_run(est.params.ahrs, log, None)
+    est.params = est.params.replace(ahrs=ahrs)
+    t, gyr, acc, mag, mag_hi, gps, gps_hi = core.stream_arrays(log)
+    med = lambda x, d: float(np.median(np.diff(x))) if x is not None and len(x) > 1 else d  # noqa: E731
+    est.reset(imu_dt_s=med(t, 0.01),
+              mag_dt_s=med(log.mag.t, 0.02) if log.mag is not None and len(log.mag) else None,
+              gps_dt_s=med(log.gps.t if log.gps is not None else None, 1.0))
+    est._p = est.params.ahrs.to_array()
+    out = np.empty((len(t), 4))
+    for k in range(len(t)):
+        if mpo_needs_gain.py_func(est.state, est.gain_state, est._mp):
+            est._update_gain(est.params)
+        m_lo = mag_hi[k - 1] if k > 0 else 0
+        g_lo = gps_hi[k - 1] if k > 0 else 0
+        mpo_step.py_func(est.state, est.gain_state, est.Lt, est._p, est._mp, t[k], gyr[k], acc[k],
+                         mag[m_lo : mag_hi[k]], gps[g_lo : gps_hi[k]])
+        out[k] = est.state[core.S_Q : core.S_Q + 4]
+    return out

@@ -1,0 +1,147 @@
+"""MPO AHRS estimator: compiled kernel = plain-Python loop, streaming = batch, the nav-frame
+gain cache is exact, the prescribed degree of stability holds, the start-up schedule ends on
+the paper's design, and the accuracy beside the EKF on the simulated car and flight."""
+
+import math
+
+import numpy as np
+import pytest
+
+from mponav.estimators import make_estimator
+from mponav.estimators.ekf import EkfAhrs
+from mponav.estimators.mpo import (
+    MARGIN_FLOOR,
+    MpoAhrs,
+    MpoPaperAhrs,
+    MpoParams,
+    body_gain,
+    linearisation,
+    mpo_reference_run,
+    nav_gain,
+)
+from mponav.rotation import C_nb_from_euler, euler_from_q_wxyz, wrap_pi
+from test_ekf import stream
+
+F_N = np.array([0.0, 0.0, -9.80665])
+M_N = np.array([22.0, 1.5, 41.0])  # a field with a 62° dip, µT
+
+
+def test_kernel_matches_python_reference(short_car):
+    log = short_car.slice_time(0, 15.0)
+    batch = MpoAhrs().run(log)
+    ref = mpo_reference_run(log)
+    np.testing.assert_allclose(batch.q_wxyz, ref, rtol=0, atol=1e-10)
+    assert batch.info["gain_recomputations"] > 1
+
+
+def test_streaming_equals_batch_and_state_restores(short_car):
+    log = short_car.slice_time(0, 20.0)
+    batch = MpoAhrs().run(log)
+    params = MpoParams().replace(declination_rad=log.meta["declination_rad"])
+    dts = dict(imu_dt_s=float(np.median(np.diff(log.imu.t))),
+               mag_dt_s=float(np.median(np.diff(log.mag.t))),
+               gps_dt_s=float(np.median(np.diff(log.gps.t))))
+    f = MpoAhrs(params)
+    f.reset(**dts)
+    n = len(log.imu)
+    first = stream(f, log, 0, n // 2)
+    saved = f.get_state()
+    second = stream(f, log, n // 2, n)
+    np.testing.assert_allclose(np.vstack([first, second]), batch.q_wxyz, rtol=0, atol=1e-12)
+    g = MpoAhrs(params)
+    g.set_state(saved)
+    np.testing.assert_array_equal(stream(g, log, n // 2, n), second)
+
+
+@pytest.mark.parametrize("course", [False, True])
+@pytest.mark.parametrize("rest", [False, True])
+def test_nav_frame_gain_is_invariant_under_yaw(course, rest):
+    """The cached gain L̃ (NED coordinates) depends only on f_n, the heading rows and the
+    active channels.  Level, the heading rows do not depend on the yaw, so two designs made
+    from scratch at yaw 30° and 150° must give the same L̃ (what lets the estimator reuse
+    it while the vehicle turns)."""
+    par = MpoParams()
+    L1, _ = nav_gain(par, C_nb_from_euler(np.radians([0.0, 0.0, 30.0])), F_N, M_N, course,
+                     0.02, 0.02, 1.0, True, rest)
+    L2, _ = nav_gain(par, C_nb_from_euler(np.radians([0.0, 0.0, 150.0])), F_N, M_N, course,
+                     0.02, 0.02, 1.0, True, rest)
+    assert np.abs(L1).max() > 0
+    np.testing.assert_allclose(L2, L1, rtol=0, atol=1e-9 * np.abs(L1).max())
+    # and a specific force that is not vertical (the vehicle accelerates) changes it, so
+    # the test could fail
+    L3, _ = nav_gain(par, C_nb_from_euler(np.radians([0.0, 0.0, 30.0])),
+                     np.array([3.0, 0.0, -9.80665]), M_N, course, 0.02, 0.02, 1.0, True, rest)
+    assert np.abs(L3 - L1).max() > 1e-3 * np.abs(L1).max()
+
+
+@pytest.mark.parametrize("sigma", [0.0, 0.1, 0.5])
+@pytest.mark.parametrize("horizon", [2.0, 20.0])
+def test_prescribed_degree_of_stability(sigma, horizon):
+    """Designing on F + σI puts every eigenvalue of F − LH left of −σ (the attitude and
+    gyro-bias model has integrators, so σ = 0 must still give a Hurwitz observer)."""
+    C = C_nb_from_euler(np.radians([3.0, -5.0, 40.0]))
+    L, _, _ = body_gain(MpoParams(horizon_s=horizon), C, F_N, M_N, True, 0.02, 0.02, 1.0,
+                        True, False, sigma)
+    F, H, _ = linearisation(C, F_N, M_N, True, True, False)
+    worst = np.linalg.eigvals(F - L @ H).real.max()
+    assert worst < -sigma, worst
+    if sigma > 0:  # and a larger margin really is a faster observer
+        L0, _, _ = body_gain(MpoParams(horizon_s=horizon), C, F_N, M_N, True, 0.02, 0.02,
+                             1.0, True, False, 0.0)
+        assert worst < np.linalg.eigvals(F - L0 @ H).real.max()
+
+
+def test_startup_schedule_decays_to_the_paper_design(short_car):
+    log = short_car
+    est = MpoAhrs(MpoParams(startup_tau_s=5.0))
+    est.run(log)
+    par = est.params
+    t_off = par.startup_tau_s * math.log(par.startup_margin / MARGIN_FLOOR)
+    assert log.duration > t_off  # the run outlived the start-up part ...
+    assert est.gain_state[21] == par.stability_margin == 0.0  # ... and ends on σ = 0
+    assert est.last_gain_info["margin"] == 0.0
+    # without the schedule the estimator is the paper's fixed design from the first sample
+    paper = MpoPaperAhrs().run(log.slice_time(0, 5.0))
+    assert paper.method == "mpo-paper" and paper.info["startup_margin"] == 0.0
+
+
+def test_startup_schedule_converges_the_gyro_bias_faster(sim_logs):
+    """The steady-state gain has no memory of the initial uncertainty: with it alone the
+    0.3°/s turn-on bias takes minutes; the decaying margin takes it down within 30 s."""
+    log = sim_logs["car"].slice_time(0, 40.0)
+    b_true = np.asarray(log.meta["truth"]["gyro_bias_rps"])[0]
+
+    def bias_error_at(est, t):
+        k = np.searchsorted(est.t, t)
+        return np.degrees(np.linalg.norm(est.extra["gyro_bias_b"][k] - b_true)) * 3600
+
+    with_schedule = bias_error_at(MpoAhrs().run(log), 30.0)
+    without = bias_error_at(MpoPaperAhrs().run(log), 30.0)
+    assert with_schedule < 0.5 * without, (with_schedule, without)
+
+
+def test_registry_names_and_bad_parameters():
+    assert isinstance(make_estimator("mpo-paper"), MpoPaperAhrs)
+    assert make_estimator("mpo-paper", horizon_s=4.0).params.startup_margin == 0.0
+    assert make_estimator("mpo", startup_margin=0.2).params.startup_margin == 0.2
+    from mponav.errors import ConfigError
+
+    for bad in (dict(startup_margin=-1.0), dict(startup_tau_s=0.0), dict(margin_tol=1.5),
+                dict(stability_margin=float("nan")), dict(horizon_s=0.0), dict(n_terms=0)):
+        with pytest.raises(ConfigError):
+            MpoParams(**bad)
+
+
+def _mae(log, est):
+    err = np.degrees(wrap_pi(est.euler() - euler_from_q_wxyz(log.reference.q_wxyz)))
+    return np.abs(err).mean(axis=0)
+
+
+@pytest.mark.parametrize("scenario", ["car", "flight"])
+def test_mpo_accuracy_beside_the_ekf(sim_logs, scenario):
+    """Acceptance (issue 3): on every angle the MPO is at most 50% worse than the EKF run
+    with the same noise model on the same fixed-seed log."""
+    log = sim_logs[scenario]
+    ekf = _mae(log, EkfAhrs().run(log))
+    mpo = _mae(log, MpoAhrs().run(log))
+    assert np.all(mpo <= 1.5 * ekf), (mpo, ekf)
