@@ -91,9 +91,9 @@ class MpoParams:
     #: constants (tens of seconds), Ω is numerically singular and the gain collapses.
     alpha: float = 1.0
     #: recompute the gain when f_n or a heading row turns by more than this, rad
-    recompute_angle_rad: float = math.radians(5.0)
+    recompute_angle_rad: float = math.radians(10.0)
     #: ... or when ‖f_n‖ changes by more than this fraction
-    recompute_norm_tol: float = 0.10
+    recompute_norm_tol: float = 0.20
     #: the correction interval of a channel is capped at this many nominal intervals
     dt_cap_factor: float = 3.0
     #: prescribed degree of stability σ, 1/s, in steady state: the gain is designed for

@@ -1,0 +1,111 @@
+"""Horizon / basis-size sweep of the MPO (the paper's Table 4) beside the EKF on one log.
+
+For every prediction horizon Tp and number of Kautz functions N the MPO runs on the same
+log with everything else at its defaults; each row gives the mean and standard deviation of
+the absolute roll, pitch and yaw error (degrees), the computation time per IMU sample
+(µs, whole run including the gain recomputations) and how often the gain was recomputed.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from mponav.errors import ConfigError, MissingStreamError
+from mponav.evaluation.metrics import ANGLES, attitude_metrics
+
+__all__ = ["run_sweep", "sweep_table"]
+
+
+def _row(est, ref, skip_s: float) -> dict:
+    m = attitude_metrics(est, ref, skip_s=skip_s)
+    row = {a: {"mae_deg": m[a]["mae_deg"], "std_deg": m[a]["std_deg"],
+               "rmse_deg": m[a]["rmse_deg"]} for a in ANGLES}
+    row["runtime_s"] = float(est.runtime_s)
+    row["us_per_sample"] = 1e6 * float(est.runtime_s) / max(len(est.t), 1)
+    info = est.info or {}
+    for key in ("gain_recomputations", "gain_seconds", "cond_Omega_max"):
+        if key in info:
+            row[key] = info[key]
+    return row
+
+
+def run_sweep(log, horizons: Sequence[float], terms: Sequence[int], *, method: str = "mpo",
+              baseline: str | None = "ekf", mag_cal=None, skip_s: float = 0.0,
+              on_run: Callable[[str], None] | None = None) -> dict:
+    """Run ``method`` for every (Tp, N) and ``baseline`` once; returns the report dict
+    ``{"log", "method", "baseline", "rows": [{"horizon_s", "n_terms", <angle stats>, ...}],
+    "baseline_row"}``.  ``on_run(label)`` is called after each run (for a progress bar)."""
+    from mponav.estimators import make_estimator
+
+    if log.reference is None:
+        raise MissingStreamError("the log has no reference attitude: nothing to sweep against")
+    horizons = [float(h) for h in horizons]
+    terms = [int(n) for n in terms]
+    if not horizons or not terms:
+        raise ConfigError("give at least one horizon and one number of terms")
+    if any(not (h > 0 and np.isfinite(h)) for h in horizons):
+        raise ConfigError(f"--horizons: every horizon must be a number > 0 s, got {horizons}")
+    if any(n < 1 for n in terms):
+        raise ConfigError(f"--terms: every number of terms must be >= 1, got {terms}")
+    # warm-up on the first seconds: loads the compiled kernels, so no row pays for it
+    warm = log.slice_time(log.imu.t[0], log.imu.t[0] + 2.0)
+    for name in [method] + ([baseline] if baseline else []):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            make_estimator(name).run(warm, mag_cal=mag_cal)
+    rows, warned = [], {}
+    for h in horizons:
+        for n in terms:
+            est = make_estimator(method, horizon_s=h, n_terms=n)
+            t0 = time.perf_counter()
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                out = est.run(log, mag_cal=mag_cal)
+            if not np.isfinite(out.runtime_s):
+                out.runtime_s = time.perf_counter() - t0
+            row = {"horizon_s": h, "n_terms": n, **_row(out, log.reference, skip_s)}
+            # e.g. Ω regularised at short horizons with many terms: counted, said once
+            row["warnings"] = len(caught)
+            for w in caught:
+                warned.setdefault(w.category.__name__, str(w.message).split(";")[0])
+            rows.append(row)
+            if on_run:
+                on_run(f"{method} Tp={h:g} N={n}")
+    report = {"log": log.name, "samples": len(log.imu), "method": method, "rows": rows,
+              "skip_s": skip_s, "baseline": baseline, "baseline_row": None,
+              "warnings": warned}
+    if baseline:
+        out = make_estimator(baseline).run(log, mag_cal=mag_cal)
+        report["baseline_row"] = _row(out, log.reference, skip_s)
+        if on_run:
+            on_run(baseline)
+    return report
+
+
+def _fmt(x, width=7, prec=3):
+    return "-".rjust(width) if x is None or not np.isfinite(x) else f"{x:{width}.{prec}f}"
+
+
+def sweep_table(report: dict) -> str:
+    """The sweep as text: one row per (Tp, N), the baseline last."""
+    head = (f"{'Tp [s]':>7} {'N':>3}  " + "  ".join(f"{a:^15}" for a in ANGLES)
+            + f"  {'µs/sample':>9} {'gains':>6}")
+    sub = " " * 13 + "  ".join(f"{'mean':>7} {'std':>7}" for _ in ANGLES)
+    lines = [f"{report['method']} sweep on {report['log']} ({report['samples']} IMU samples; "
+             "|error| in degrees)", head, sub, "-" * len(head)]
+
+    def cells(r):
+        return "  ".join(f"{_fmt(r[a]['mae_deg'])} {_fmt(r[a]['std_deg'])}" for a in ANGLES)
+
+    for r in report["rows"]:
+        gains = r.get("gain_recomputations")
+        lines.append(f"{r['horizon_s']:7g} {r['n_terms']:3d}  {cells(r)}  "
+                     f"{r['us_per_sample']:9.2f} {'-' if gains is None else gains:>6}")
+    b = report.get("baseline_row")
+    if b is not None:
+        lines.append(f"{report['baseline']:>11}  {cells(b)}  {b['us_per_sample']:9.2f} {'-':>6}")
+    return "\n".join(lines)
