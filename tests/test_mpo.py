@@ -122,7 +122,8 @@ def test_startup_schedule_converges_the_gyro_bias_faster(sim_logs):
 
 def test_registry_names_and_bad_parameters():
     assert isinstance(make_estimator("mpo-paper"), MpoPaperAhrs)
-    assert make_estimator("mpo-paper", horizon_s=4.0).params.startup_margin == 0.0
+    paper = make_estimator("mpo-paper", horizon_s=4.0).params
+    assert paper.startup_margin == paper.reacquire_margin == 0.0 and paper.horizon_s == 4.0
     assert make_estimator("mpo", startup_margin=0.2).params.startup_margin == 0.2
     from mponav.errors import ConfigError
 
@@ -145,3 +146,21 @@ def test_mpo_accuracy_beside_the_ekf(sim_logs, scenario):
     ekf = _mae(log, EkfAhrs().run(log))
     mpo = _mae(log, MpoAhrs().run(log))
     assert np.all(mpo <= 1.5 * ekf), (mpo, ekf)
+
+
+def test_schedule_restarts_when_the_course_returns_after_a_gap():
+    """A GPS outage longer than ``reacquire_after_s`` restarts the schedule (with the smaller
+    re-acquisition σ₀) at the first course after it; a shorter one does not."""
+    from mponav.estimators.mpo import G_MARGIN_AMP, G_T0
+    from mponav.sim import simulate
+
+    for outage, restarts in (((20.0, 35.0), True), ((20.0, 24.0), False)):
+        log = simulate("car", seed=1, duration_s=45.0, gps_outages=(outage,))
+        est = MpoAhrs()
+        est.run(log)
+        t0, amp = est.gain_state[G_T0], est.gain_state[G_MARGIN_AMP]
+        if restarts:
+            assert outage[1] <= t0 <= outage[1] + 1.5, t0
+            assert amp == est.params.reacquire_margin
+        else:
+            assert t0 == log.imu.t[0] and amp == est.params.startup_margin

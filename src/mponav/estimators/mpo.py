@@ -55,8 +55,10 @@ G_MAG_USED = 18
 G_REST_NOW = 19  # 1 while the zero-rate channel is active
 G_REST_USED = 20
 G_MARGIN_USED = 21  # degree of stability the gain was designed for, 1/s
-G_T0 = 22  # time of initialisation (start of the start-up schedule)
-GAIN_STATE_SIZE = 24
+G_T0 = 22  # start of the start-up schedule (initialisation, or a heading aid's return)
+G_T_COURSE_LAST = 23  # last time a GPS course was used
+G_MARGIN_AMP = 24  # σ₀ of the schedule running now (start-up or re-acquisition), 1/s
+GAIN_STATE_SIZE = 26
 
 # schedule / sampling parameter slots
 M_ANGLE = 0
@@ -69,7 +71,9 @@ M_MARGIN0 = 6  # start-up degree of stability added at t0, 1/s
 M_MARGIN_SS = 7  # steady-state degree of stability, 1/s
 M_MARGIN_TAU = 8  # decay time of the start-up part, s
 M_MARGIN_TOL = 9  # recompute when the margin moved by this fraction
-MP_SIZE = 10
+M_REACQUIRE = 10  # restart the schedule when the GPS course returns after this gap, s
+M_REACQ_MARGIN = 11  # σ₀ of that restarted schedule, 1/s
+MP_SIZE = 12
 
 #: below this (1/s) the start-up part of the margin is dropped: the gain is the steady design
 MARGIN_FLOOR = 1e-3
@@ -111,6 +115,12 @@ class MpoParams:
     startup_tau_s: float = 30.0
     #: recompute the gain when σ(t) has moved by this fraction of the σ it was designed for
     margin_tol: float = 0.25
+    #: restart the start-up schedule when the GPS course comes back after a gap longer than
+    #: this (s; a stop, a GPS outage): the heading has drifted on the gyro and an uncalibrated
+    #: magnetometer meanwhile, and the steady gain would take it back only slowly (inf: never)
+    reacquire_after_s: float = 10.0
+    #: σ₀ of the restarted schedule, 1/s (smaller than at start-up: only the heading drifted)
+    reacquire_margin: float = 0.05
 
     def __post_init__(self):
         if not (math.isfinite(self.horizon_s) and self.horizon_s > 0):
@@ -119,12 +129,14 @@ class MpoParams:
             raise ConfigError(f"n_terms must be an integer >= 1, got {self.n_terms!r}")
         if self.alpha < 0:
             raise ConfigError(f"alpha must be >= 0, got {self.alpha!r}")
-        for name in ("stability_margin", "startup_margin"):
+        for name in ("stability_margin", "startup_margin", "reacquire_margin"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ConfigError(f"{name} must be a finite number >= 0 [1/s], got {v!r}")
         if not (math.isfinite(self.startup_tau_s) and self.startup_tau_s > 0):
             raise ConfigError(f"startup_tau_s must be > 0, got {self.startup_tau_s!r}")
+        if not (self.reacquire_after_s > 0):
+            raise ConfigError(f"reacquire_after_s must be > 0, got {self.reacquire_after_s!r}")
         if not (0 < self.margin_tol < 1):
             raise ConfigError(f"margin_tol must be in (0, 1), got {self.margin_tol!r}")
 
@@ -157,7 +169,7 @@ def _angle_moved(a, b, angle):
 @njit(cache=True)
 def current_margin(s, gs, mp):
     """The prescribed degree of stability σ(t) (1/s) at the last sample time."""
-    extra = mp[M_MARGIN0] * math.exp(-(s[core.S_T] - gs[G_T0]) / mp[M_MARGIN_TAU])
+    extra = gs[G_MARGIN_AMP] * math.exp(-(s[core.S_T] - gs[G_T0]) / mp[M_MARGIN_TAU])
     if extra < MARGIN_FLOOR:
         extra = 0.0
     return mp[M_MARGIN_SS] + extra
@@ -207,9 +219,11 @@ def _cap(dt, nominal, factor):
 
 
 @njit(cache=True)
-def mpo_init(s, gs, p, t, gyr, acc, mags, gps):
+def mpo_init(s, gs, p, mp, t, gyr, acc, mags, gps):
     core.core_init(s, p, t, gyr, acc, mags, gps)
     gs[G_T0] = t
+    gs[G_MARGIN_AMP] = mp[M_MARGIN0]
+    gs[G_T_COURSE_LAST] = -np.inf
     gs[G_FN_NOW : G_FN_NOW + 3] = 0.0
     gs[G_FN_NOW + 2] = -p[core.P_G]
 
@@ -218,7 +232,7 @@ def mpo_init(s, gs, p, t, gyr, acc, mags, gps):
 def mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps):
     """One IMU sample; the same order of operations as :func:`ekf_step`."""
     if s[core.S_INIT] == 0.0:
-        mpo_init(s, gs, p, t, gyr, acc, mags, gps)
+        mpo_init(s, gs, p, mp, t, gyr, acc, mags, gps)
         return
     dt, C = core.core_propagate(s, t, gyr)
     for i in range(gps.shape[0]):
@@ -226,6 +240,13 @@ def mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps):
         active = core.course_ok(s, p, gps[i, 5])
         gs[G_COURSE_NOW] = 1.0 if active else 0.0
         if active:
+            if t - gs[G_T_COURSE_LAST] > mp[M_REACQUIRE] and gs[G_T_COURSE_LAST] > -np.inf:
+                # the course is back after a gap: converge fast again (unless the
+                # schedule running now is still stronger than a restarted one)
+                if current_margin(s, gs, mp) - mp[M_MARGIN_SS] < mp[M_REACQ_MARGIN]:
+                    gs[G_T0] = t
+                    gs[G_MARGIN_AMP] = mp[M_REACQ_MARGIN]
+            gs[G_T_COURSE_LAST] = t
             nu, H, r, dtc = core.course_meas(s, p, t, C, gps[i, 4])
             gs[G_HC_NOW] = H[0, 0]
             gs[G_HC_NOW + 1] = H[0, 1]
@@ -404,6 +425,8 @@ class MpoAhrs:
         mp[M_MARGIN_SS] = self.params.stability_margin
         mp[M_MARGIN_TAU] = self.params.startup_tau_s
         mp[M_MARGIN_TOL] = self.params.margin_tol
+        mp[M_REACQUIRE] = self.params.reacquire_after_s
+        mp[M_REACQ_MARGIN] = self.params.reacquire_margin
         return mp
 
     def _update_gain(self, params_used: MpoParams) -> None:
@@ -485,17 +508,21 @@ class MpoAhrs:
 
 
 class MpoPaperAhrs(MpoAhrs):
-    """The MPO exactly as the paper designs it: one fixed design (``startup_margin = 0``,
-    no start-up schedule), the gain still following the linearisation."""
+    """The MPO exactly as the paper designs it: one fixed design (no start-up or
+    re-acquisition schedule: ``startup_margin = reacquire_margin = 0``), the gain still
+    following the linearisation."""
+
+    #: what makes it the paper's design
+    FIXED = {"startup_margin": 0.0, "reacquire_margin": 0.0}
 
     name = "mpo-paper"
 
     def __init__(self, params: MpoParams | None = None):
-        super().__init__(params if params is not None else MpoParams(startup_margin=0.0))
+        super().__init__(params if params is not None else MpoParams(**self.FIXED))
 
     @classmethod
     def from_options(cls, **kw) -> "MpoPaperAhrs":
-        return cls(MpoParams.from_options(**{"startup_margin": 0.0, **kw}))
+        return cls(MpoParams.from_options(**{**cls.FIXED, **kw}))
 
 
 def mpo_reference_run(log, params: MpoParams | None = None) -> np.ndarray:
