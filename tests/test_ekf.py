@@ -108,3 +108,46 @@ def test_vector_mag_calibration_is_applied_once_in_the_shared_preparation(sim_lo
     for est in (EkfAhrs(), MpoAhrs()):
         out = est.run(short_car.slice_time(0, 15.0), mag_cal=cal)
         assert np.isfinite(out.q_wxyz).all()
+
+
+def test_kernel_matches_numpy_reference_with_the_navigation_frame_lowpass(short_car):
+    """The low-passed specific force is rotated with every correction; the dense reference
+    does it separately (its own update), so this checks the bookkeeping, not just a copy."""
+    log = short_car.slice_time(0, 15.0)
+    est = EkfAhrs(EkfAhrs().params.replace(acc_lowpass_s=2.0))
+    batch = est.run(log)
+    ref = ekf_reference_run(log, est.params_used)
+    np.testing.assert_allclose(batch.q_wxyz, ref, rtol=0, atol=1e-10)
+    assert np.abs(batch.q_wxyz - EkfAhrs().run(log).q_wxyz).max() > 1e-4  # it does something
+
+
+def _shaken_log(seconds=60.0, rate=100.0, amp=3.0, freq=1.3, seed=3):
+    """A level sensor (yaw 0) moved back and forth along x and y (zero-mean acceleration,
+    as a hand-held IMU), noise-free gyro at zero, magnetometer on north; no GPS."""
+    from mponav.log import ImuStream, MagStream, ReferenceStream, SensorLog
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(0.0, seconds, 1.0 / rate)
+    a = amp * np.column_stack([np.sin(2 * np.pi * freq * t), np.cos(2 * np.pi * 0.7 * freq * t),
+                               np.zeros_like(t)])
+    f_b = a - np.array([0.0, 0.0, 9.80665]) + 0.02 * rng.standard_normal((len(t), 3))
+    gyr = 1e-4 * rng.standard_normal((len(t), 3))
+    m_b = np.tile([20.0, 0.0, 40.0], (len(t), 1))
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (len(t), 1))
+    return SensorLog(imu=ImuStream(t, gyr, f_b), mag=MagStream(t, m_b, "uT"),
+                     reference=ReferenceStream(t, q), meta={"declination_rad": 0.0})
+
+
+def test_navigation_frame_lowpass_rejects_zero_mean_acceleration():
+    """Without GPS nothing compensates a shaken sensor: the block-averaged accelerometer
+    tilts the estimate by the acceleration, the 2 s low-pass in NED averages it out."""
+    log = _shaken_log()
+    base = EkfAhrs().params.replace(acc_norm_adapt=0.0)
+
+    def tilt_error(params):
+        est = EkfAhrs(params).run(log)
+        e = np.degrees(np.abs(est.euler()[len(est.t) // 2 :, :2]))
+        return e.mean()
+
+    plain, lowpassed = tilt_error(base), tilt_error(base.replace(acc_lowpass_s=2.0))
+    assert lowpassed < 0.25 * plain, (lowpassed, plain)

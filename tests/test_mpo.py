@@ -164,3 +164,10 @@ def test_schedule_restarts_when_the_course_returns_after_a_gap():
             assert amp == est.params.reacquire_margin
         else:
             assert t0 == log.imu.t[0] and amp == est.params.startup_margin
+
+
+def test_kernel_matches_python_reference_with_the_navigation_frame_lowpass(short_car):
+    log = short_car.slice_time(0, 15.0)
+    params = MpoParams().replace(acc_lowpass_s=2.0)
+    np.testing.assert_allclose(MpoAhrs(params).run(log).q_wxyz,
+                               mpo_reference_run(log, params), rtol=0, atol=1e-10)

@@ -62,7 +62,10 @@ S_N_COURSE_GATED = 41
 S_N_GPS_STALE = 42
 S_GYR_SUM = 43  # 3, gyro samples summed over the gravity-update block (for the ZARU)
 S_N_ZARU = 46
-STATE_SIZE = 48
+S_FLP = 48  # 3, low-passed measured specific force in NED (acc_lowpass_s > 0)
+S_PLP = 51  # 3, the same low-pass of its prediction (gravity + vehicle acceleration)
+S_LP_INIT = 54  # 1 once the low-pass holds a value
+STATE_SIZE = 56
 
 COUNTERS = {
     "gravity_updates": S_N_ACC,
@@ -105,7 +108,8 @@ P_USE_ZARU = 25
 P_REST_SPEED = 26
 P_ZARU_SIG_MIN = 27
 P_COURSE_REALIGN = 28
-PARAM_SIZE = 29
+P_ACC_LP_TAU = 29
+PARAM_SIZE = 30
 
 YAW_FROM_MAG = 1.0
 YAW_FROM_COURSE = 2.0
@@ -182,6 +186,12 @@ class AhrsParams:
     #: the heading tens of degrees off, and an error that large couples into roll and pitch
     #: through the acceleration compensation as soon as the vehicle accelerates
     course_realign: bool = True
+    #: time constant (s) of a low-pass of the specific force in the navigation frame
+    #: (``C_nb f_b``, and the same low-pass of its prediction) before the gravity update,
+    #: as VQF does: short accelerations that average out (a hand-held sensor shaken, a
+    #: vehicle without GPS) stop tilting the estimate.  0 (default): the block-averaged
+    #: accelerometer is used directly (vehicles with GPS acceleration compensation)
+    acc_lowpass_s: float = 0.0
 
     def __post_init__(self):
         if self.acc_compensation not in ACC_COMP_MODES:
@@ -233,6 +243,7 @@ class AhrsParams:
         p[P_REST_SPEED] = self.rest_speed_m_s
         p[P_ZARU_SIG_MIN] = self.zero_rate_sigma_min_rad_s
         p[P_COURSE_REALIGN] = float(self.course_realign)
+        p[P_ACC_LP_TAU] = self.acc_lowpass_s
         return p
 
 
@@ -343,6 +354,20 @@ def gravity_innovation(s, p, t, C_nb):
     omega = s[S_GYR : S_GYR + 3] - s[S_B : S_B + 3]
     f_n = vehicle_acceleration_n(s, p, t, C_nb, omega)
     f_n[2] -= p[P_G]
+    if p[P_ACC_LP_TAU] > 0.0:
+        # low-pass both sides in NED; apply_correction keeps the measured side consistent
+        # with every attitude correction (it is rotated with the estimate)
+        fm_n = C_nb @ f_b
+        if s[S_LP_INIT] == 0.0:
+            s[S_FLP : S_FLP + 3] = fm_n
+            s[S_PLP : S_PLP + 3] = f_n
+            s[S_LP_INIT] = 1.0
+        else:
+            a = 1.0 - math.exp(-max(dt, 0.0) / p[P_ACC_LP_TAU])
+            s[S_FLP : S_FLP + 3] += a * (fm_n - s[S_FLP : S_FLP + 3])
+            s[S_PLP : S_PLP + 3] += a * (f_n - s[S_PLP : S_PLP + 3])
+        f_b = C_nb.T @ s[S_FLP : S_FLP + 3]
+        f_n = s[S_PLP : S_PLP + 3].copy()
     h, H = gravity_measurement(C_nb, f_n)
     nu = f_b - h
     mismatch = math.sqrt(f_b[0] ** 2 + f_b[1] ** 2 + f_b[2] ** 2) - math.sqrt(
@@ -426,8 +451,18 @@ def yaw_reset(s, nu, source=YAW_FROM_MAG):
     """First heading source after a start without one (or the first course after a
     magnetometer-only heading, see :func:`course_realign`): jump the yaw instead of
     filtering."""
+    C_old = dcm_from_quat(s[S_Q : S_Q + 4])
     s[S_Q : S_Q + 4] = rotate_yaw(s[S_Q : S_Q + 4].copy(), nu)
     s[S_YAW_OK] = source
+    rotate_lowpass(s, C_old, dcm_from_quat(s[S_Q : S_Q + 4]))
+
+
+@njit(cache=True)
+def rotate_lowpass(s, C_old, C_new):
+    """Keep the NED low-pass of the measured specific force on the corrected attitude:
+    it was accumulated as ``C_old f_b``, so it becomes ``C_new C_oldᵀ`` times itself."""
+    if s[S_LP_INIT] > 0.0:
+        s[S_FLP : S_FLP + 3] = C_new @ (C_old.T @ s[S_FLP : S_FLP + 3])
 
 
 @njit(cache=True)
@@ -443,10 +478,13 @@ def course_realign(s, p):
 @njit(cache=True)
 def apply_correction(s, dx):
     """Inject an error-state correction into the nominal state; returns the new ``C_nb``."""
+    C_old = dcm_from_quat(s[S_Q : S_Q + 4])
     q, b = inject_error(s[S_Q : S_Q + 4].copy(), s[S_B : S_B + 3].copy(), dx)
     s[S_Q : S_Q + 4] = q
     s[S_B : S_B + 3] = b
-    return dcm_from_quat(q)
+    C = dcm_from_quat(q)
+    rotate_lowpass(s, C_old, C)
+    return C
 
 
 @njit(cache=True)

@@ -251,9 +251,12 @@ def ekf_reference_run(log, params: AhrsParams | None = None) -> np.ndarray:
         IKH = np.eye(6) - K @ H
         P2 = IKH @ P @ IKH.T + r * scale * K @ K.T
         P[:] = 0.5 * (P2 + P2.T)
+        C_old = m.dcm_from_quat.py_func(s[0:4])
         q, b = m.inject_error.py_func(s[0:4].copy(), s[4:7].copy(), K @ nu)
         s[0:4], s[4:7] = q, b
-        return m.dcm_from_quat.py_func(q), scale > 1.0
+        C_new = m.dcm_from_quat.py_func(q)
+        core.rotate_lowpass.py_func(s, C_old, C_new)
+        return C_new, scale > 1.0
 
     for k in range(len(t)):
         mags = mag[(mag_hi[k - 1] if k else 0) : mag_hi[k]]
