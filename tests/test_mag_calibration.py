@@ -25,9 +25,10 @@ from mponav.calibration import (
     reference_pairs_from_gps,
     save_calibration,
 )
+from mponav.calibration.ellipsoid import up_from_accelerometer
 from mponav.calibration.harmonic import MAX_CONDITION, MIN_COVERAGE_RAD
 from mponav.errors import ConfigError
-from mponav.rotation import wrap_pi
+from mponav.rotation import C_nb_from_euler, wrap_pi
 
 # ---------------------------------------------------------------- harmonic calibration
 
@@ -340,6 +341,156 @@ def test_planar_data_in_plane_terms_recovered_vertical_not_hallucinated():
     assert np.linalg.norm(hi.offset[:2] - B_TRUE[:2]) < 0.01 * np.linalg.norm(B_TRUE[:2])
     assert abs(hi.offset[2]) < 0.05
     assert hi.radius == pytest.approx(20.0, rel=0.01)
+
+
+# Planar fit in the plane perpendicular to gravity (up_b).  A car-like soft iron with
+# cross terms to and from the vertical (those tilt the samples' own plane by ~3°).
+S_CAR = np.array([[1.08, 0.04, -0.03], [0.04, 0.93, 0.05], [-0.03, 0.05, 1.02]])
+B_CAR = np.array([8.0, -5.0, 4.0])
+H_N = np.array([28.0, 0.0, 42.0])  # NED field, µT: horizontal 28, vertical 42
+MOUNT = (np.radians(4.0), np.radians(-3.0))  # a sensor mounted with roll 4°, pitch −3°
+
+
+def _turning_vehicle(rng, n=1500, tilt_sigma=0.0, noise=0.0, S=S_CAR, b=B_CAR):
+    """(raw mag, accelerometer, roll, pitch, yaw, true body field) of a vehicle turning
+    through all headings, tilted by MOUNT plus N(0, tilt_sigma) per sample."""
+    yaw = rng.uniform(-np.pi, np.pi, n)
+    roll = MOUNT[0] + rng.normal(0, tilt_sigma, n)
+    pitch = MOUNT[1] + rng.normal(0, tilt_sigma, n)
+    C_nb = C_nb_from_euler(np.column_stack([roll, pitch, yaw]))
+    m_true = np.einsum("kji,j->ki", C_nb, H_N)  # C_bn h_n
+    acc = np.einsum("kji,j->ki", C_nb, [0.0, 0.0, -9.80665])
+    m = m_true @ S.T + b + rng.normal(0, noise, (n, 3))
+    return m, acc, roll, pitch, yaw, m_true
+
+
+def _horizontal_truth(n):
+    """Closed form of the planar fit in the plane ⟂ n (unit, down): basis Hᵀ (3, 2), the
+    in-plane centre P (b + B_v S n) and the det-1 correction (K Kᵀ)^(-1/2), K = H S Hᵀ."""
+    e1 = np.array([1.0, 0.0, 0.0]) - n * n[0]
+    e1 /= np.linalg.norm(e1)
+    Ht = np.column_stack([e1, np.cross(n, e1)])
+    P = np.eye(3) - np.outer(n, n)
+    centre = P @ (B_CAR + H_N[2] * S_CAR @ n)
+    K = Ht.T @ S_CAR @ Ht
+    W2 = np.linalg.inv(_spd_sqrt(K @ K.T))
+    return Ht, centre, W2 / np.sqrt(np.linalg.det(W2))
+
+
+def test_planar_gravity_plane_exact_on_noise_free_data():
+    rng = np.random.default_rng(20)
+    m, acc, roll, pitch, yaw, _ = _turning_vehicle(rng)
+    cal = fit_ellipsoid(m, mode="planar", up_b=acc)
+    n = -acc[0] / np.linalg.norm(acc[0])  # every sample has the mount tilt only
+    np.testing.assert_allclose(cal.plane_normal, n, rtol=0, atol=1e-12)
+    Ht, centre, W2_true = _horizontal_truth(n)
+    # Horizontal terms: exact.
+    np.testing.assert_allclose(cal.offset - n * (n @ cal.offset), centre, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(Ht.T @ cal.W @ Ht, W2_true, rtol=0, atol=1e-9)
+    # Vertical terms not determined: offset along n is 0 (no prior), W is 1 along n.
+    assert n @ cal.offset == pytest.approx(0.0, abs=1e-12)
+    np.testing.assert_allclose(cal.W @ n, n, rtol=0, atol=1e-12)
+    notes = " ".join(cal.quality.notes)
+    assert "perpendicular to gravity" in notes and "vertical offset" in notes
+    assert "vertical soft-iron terms are not determined" in notes
+    # S symmetric, so K is too and the corrected horizontal field is the true one scaled:
+    # the tilt-compensated heading is exact.
+    psi = magnetic_heading(cal.apply(m), roll, pitch)
+    np.testing.assert_allclose(wrap_pi(psi - yaw), 0.0, rtol=0, atol=1e-9)
+    # The samples' own plane (no up_b) leaks the vertical field into x/y: degrees of error.
+    psi_old = magnetic_heading(fit_ellipsoid(m, mode="planar").apply(m), roll, pitch)
+    assert np.mean(np.abs(wrap_pi(psi_old - yaw))) > np.radians(1.0)
+    # Hard iron only (S = I): the circle's centre is the hard iron's horizontal part.
+    m_hi, acc_hi, *_ = _turning_vehicle(rng, S=np.eye(3))
+    hi = fit_hard_iron(m_hi, mode="planar", up_b=acc_hi[0])
+    P = np.eye(3) - np.outer(n, n)
+    np.testing.assert_allclose(hi.offset, P @ B_CAR, rtol=0, atol=1e-8)
+    assert hi.radius == pytest.approx(H_N[0], rel=1e-10)
+
+
+def test_planar_gravity_plane_with_small_tilts_and_noise():
+    """Stated tolerance: horizontal offset and W within 1 % (of |centre| and |W2|); heading
+    within 0.15° RMS of the heading from the true correction (noise 0.3 µT, tilt σ 1°)."""
+    rng = np.random.default_rng(21)
+    m, acc, roll, pitch, yaw, _ = _turning_vehicle(rng, n=3000, tilt_sigma=np.radians(1.0),
+                                                   noise=0.3)
+    bad = rng.choice(m.shape[0], 30, replace=False)
+    m[bad] += rng.normal(0, 30.0, (30, 3))  # outliers
+    cal = fit_ellipsoid(m, up_b=acc, prior_offset=[0.0, 0.0, 7.0])  # auto: planar
+    q = cal.quality
+    assert q.planar and q.n_outliers >= 30
+    n = cal.plane_normal
+    u = acc.mean(axis=0)
+    np.testing.assert_allclose(n, -u / np.linalg.norm(u), rtol=0, atol=1e-12)
+    Ht, centre, W2_true = _horizontal_truth(n)
+    assert np.linalg.norm(cal.offset - n * (n @ cal.offset) - centre) < 0.01 * np.linalg.norm(centre)
+    assert np.linalg.norm(Ht.T @ cal.W @ Ht - W2_true) < 0.01 * np.linalg.norm(W2_true)
+    assert n @ cal.offset == pytest.approx(7.0 * n[2], abs=1e-12)  # the prior's, not fitted
+    assert any("taken from prior_offset" in note for note in q.notes)
+    ok = np.ones(m.shape[0], dtype=bool)
+    ok[bad] = False
+    psi = magnetic_heading(cal.apply(m[ok]), roll[ok], pitch[ok])
+    psi_truth = magnetic_heading((m[ok] - B_CAR) @ np.linalg.inv(S_CAR).T, roll[ok], pitch[ok])
+    # Against the heading from the true correction (itself 0.6° RMS from the noise): only
+    # the undetermined vertical terms differ, ~2 µT × sin(1° tilt) / 28 µT ≈ 0.07°.
+    assert np.sqrt(np.mean(wrap_pi(psi - psi_truth) ** 2)) < np.radians(0.15)
+    rms = np.sqrt(np.mean(wrap_pi(psi - yaw[ok]) ** 2))
+    assert rms < np.sqrt(np.mean(wrap_pi(psi_truth - yaw[ok]) ** 2)) + np.radians(0.02)
+    # The samples' own plane (no up_b) on the same data: degrees of error.
+    psi_old = magnetic_heading(fit_ellipsoid(m).apply(m[ok]), roll[ok], pitch[ok])
+    assert np.sqrt(np.mean(wrap_pi(psi_old - yaw[ok]) ** 2)) > rms + np.radians(2.0)
+
+
+def test_planar_up_b_checks():
+    rng = np.random.default_rng(22)
+    m, *_ = _turning_vehicle(rng, n=300)
+    with pytest.raises(ValueError, match="up_b"):
+        fit_ellipsoid(m, up_b=[0.0, 1.0])
+    with pytest.raises(ValueError, match="up_b"):
+        fit_ellipsoid(m, up_b=[0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="up_b"):
+        fit_hard_iron(m, up_b=[np.nan, 0.0, -1.0])
+    # A gravity plane 30° from the samples' plane: the sensor did not turn about it.
+    up = -np.array([np.sin(np.radians(30.0)), 0.0, np.cos(np.radians(30.0))])
+    with pytest.raises(CalibrationError, match="tilted"):
+        fit_ellipsoid(m, mode="planar", up_b=up)
+    # A full fit does not use up_b (result unchanged by it).
+    m3 = (F_TRUE * _unit_vectors(rng, 300)) @ S_CAR.T + B_TRUE
+    np.testing.assert_array_equal(fit_ellipsoid(m3, up_b=up).offset, fit_ellipsoid(m3).offset)
+
+
+def test_up_from_accelerometer_skips_dynamic_samples():
+    rng = np.random.default_rng(23)
+    u_true = np.array([0.05, -0.03, -1.0]) / np.linalg.norm([0.05, -0.03, -1.0])
+    acc = np.tile(9.8 * u_true, (200, 1))
+    gyr = np.zeros((200, 3))
+    acc[:40] += [0.0, 3.5, 0.0]  # turning: centripetal acceleration, norm up by > 5 %
+    acc[40:80] += [0.0, 1.0, 0.0]  # norm up by 0.5 % only, but rotating at 0.2 rad/s
+    gyr[40:80, 2] = 0.2
+    acc[80] = np.nan
+    np.testing.assert_allclose(up_from_accelerometer(acc, gyr), u_true, rtol=0, atol=1e-12)
+    assert np.degrees(np.arccos(up_from_accelerometer(acc) @ u_true)) > 1.0  # rate unused
+    with pytest.raises(CalibrationError, match="low-dynamics"):
+        up_from_accelerometer(acc, np.full((200, 3), 1.0))
+    with pytest.raises(ValueError, match="gyr_b"):
+        up_from_accelerometer(acc, gyr[:10])
+    with pytest.raises(ValueError, match="acc_b"):
+        up_from_accelerometer(acc[:, :2])
+    del rng
+
+
+def test_planar_samples_plane_ignores_off_plane_disturbance():
+    """Without up_b the plane is the samples' own, refitted without samples far off it: a
+    disturbance over one stretch of headings would otherwise tilt it."""
+    rng = np.random.default_rng(24)
+    psi = np.linspace(-np.pi, np.pi, 800, endpoint=False)
+    m = _level_data(rng, psi=psi, noise=0.05)
+    m[(psi > 0.0) & (psi < 0.6), 2] += 15.0  # 10 % of the samples, off the plane
+    cov_n = np.linalg.eigh(np.cov(m.T))[1][:, 0]
+    assert np.degrees(np.arccos(abs(cov_n[2]))) > 2.0  # the plain covariance plane is tilted
+    cal = fit_ellipsoid(m, mode="planar")
+    assert np.degrees(np.arccos(abs(cal.plane_normal[2]))) < 0.1
+    assert any("no up_b" in note for note in cal.quality.notes)
 
 
 def test_nan_samples_dropped_and_counted():

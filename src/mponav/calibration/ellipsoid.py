@@ -22,11 +22,29 @@ offset along the plane's normal (and the scale along it) are not determined.  De
 the thickness ratio sqrt(λ_min/λ_max) of the raw samples' covariance is below
 ``planar_thickness`` (:data:`PLANAR_THICKNESS`, 0.2); then only the in-plane (2-D ellipse or
 circle) terms are fitted, the offset along the normal is taken from ``prior_offset`` (0
-without one), ``W`` is the identity along the normal, and ``quality.notes`` says so.  The
-planar model assumes a level sensor: under tilt compensation an unknown out-of-plane offset
-``δ`` still biases the heading by about ``δ sin(tilt) / B_h``, so give ``prior_offset`` when
-the out-of-plane offset is known.  ``mode="full"`` refuses planar data rather than invent
-the out-of-plane offset; there is no silent fallback from a refused full fit to planar.
+without one), ``W`` is the identity along the normal, and ``quality.notes`` says so.
+
+Which plane: give ``up_b``, the direction of gravity in body axes (the mean accelerometer
+direction at low dynamics, :func:`up_from_accelerometer`), and the fit works in the plane
+perpendicular to it, the horizontal plane the vehicle turns in.  That is the right plane:
+with ``m_raw = A⁻¹ m_true + b`` and ``m_true = h(ψ) + B_v u`` (``h`` horizontal), the
+horizontal projection of the raw samples is an ellipse with shape ``H A⁻¹ Hᵀ`` centred at
+``H (b + B_v A⁻¹ u)``, so the horizontal corrected components are exact up to one constant
+rotation.  The fitted in-plane offset therefore includes the soft-iron coupling of the
+vertical field ``B_v H A⁻¹ u`` (it is not the bare hard iron ``H b``), and the vertical
+corrected component keeps a heading-dependent part ``uᵀA⁻¹Hᵀ h(ψ)`` (cross terms times
+``B_h``, ~1-2 µT for a few percent), which matters only under tilt.  Without ``up_b`` the
+plane is the samples' own (after trimming samples far off it): its normal is ``Aᵀu``
+(normalised), which soft-iron cross terms tilt from the vertical; the vertical field then
+leaks a constant ``B_v n_h`` into the horizontal components (simulated car, cross terms
+3-5 %: 3.5° tilt, [1.3, −1.7] µT, heading MAE 3.3° against 0.5° with ``up_b``).  Give
+``up_b`` for a ground vehicle.  A gravity plane more than :data:`MAX_PLANE_TILT_RAD` (20°) from the
+samples' plane is refused (the sensor did not turn about the vertical, or ``up_b`` is
+wrong).  Either way the planar model assumes small tilts: under tilt compensation an
+unknown out-of-plane offset ``δ`` still biases the heading by about ``δ sin(tilt) / B_h``,
+so give ``prior_offset`` when the out-of-plane offset is known.  ``mode="full"`` refuses
+planar data rather than invent the out-of-plane offset; there is no silent fallback from a
+refused full fit to planar; ``up_b`` is not used by a full fit.
 
 Refusals (:class:`~mponav.calibration.CalibrationError`): fewer finite samples than
 :data:`MIN_SAMPLES_SPHERE` (10) or :data:`MIN_SAMPLES_ELLIPSOID` (30); more than
@@ -62,8 +80,10 @@ __all__ = [
     "HardIronCalibration",
     "EllipsoidCalibration",
     "fit_hard_iron",
+    "MAX_PLANE_TILT_RAD",
     "fit_ellipsoid",
     "direction_quality",
+    "up_from_accelerometer",
 ]
 
 #: Fewest finite samples for a sphere (hard-iron) fit.
@@ -82,6 +102,13 @@ OUTLIER_SIGMA = 3.0
 #: Largest standard deviation of an estimated offset component, relative to the field
 #: strength, accepted from a fit (a larger one means the data do not determine the offset).
 MAX_OFFSET_STD_REL = 0.05
+#: Largest angle between the gravity plane (``up_b``) and the samples' own plane accepted
+#: by a planar fit; soft-iron cross terms of a few percent tilt the latter by a few degrees.
+MAX_PLANE_TILT_RAD = float(np.radians(20.0))
+#: Accelerometer samples whose norm is within this fraction of g count as low-dynamics.
+UP_NORM_TOL = 0.05
+#: ... and, when gyro readings are given, whose rate is below this (rad/s, ≈ 3°/s).
+UP_RATE_MAX = 0.05
 #: Default largest fraction of non-finite rows that are dropped rather than refused.
 MAX_NAN_FRACTION = 0.5
 #: A reading whose norm is at most this (in any unit) is zero.
@@ -559,6 +586,82 @@ def _plane_frame(vec):
     return np.column_stack([e1, e2, n])
 
 
+def _gravity_frame(n):
+    """Right-handed [e1, e2, n] with e1 the body x axis projected on the plane ⟂ n."""
+    axis = np.eye(3)[int(np.argmin(np.abs(n)))] if abs(n[0]) > 0.9 else np.eye(3)[0]
+    e1 = axis - n * (n @ axis)
+    e1 /= np.linalg.norm(e1)
+    return np.column_stack([e1, np.cross(n, e1), n])
+
+
+def _robust_plane(m, centroid, vec, min_samples):
+    """The samples' plane (centroid, covariance eigenvectors), refitted without the samples
+    farther from it than :data:`OUTLIER_SIGMA` robust σ (a disturbance would tilt it)."""
+    scale = float(np.sqrt(np.mean(np.sum((m - centroid) ** 2, axis=1))))
+    keep = np.ones(m.shape[0], dtype=bool)
+    for _ in range(3):
+        d = (m - centroid) @ vec[:, 0]
+        sig = max(_robust_sigma(d), _SIGMA_FLOOR * scale)
+        trial = np.abs(d - np.median(d)) <= OUTLIER_SIGMA * sig
+        if trial.sum() < min_samples or np.array_equal(trial, keep):
+            break
+        keep = trial
+        centroid = m[keep].mean(axis=0)
+        dm = m[keep] - centroid
+        vec = np.linalg.eigh(dm.T @ dm / dm.shape[0])[1]
+    return centroid, vec
+
+
+def _check_up(up_b):
+    """``up_b`` (3,) or samples (M, 3) → the unit downward normal (None without one)."""
+    if up_b is None:
+        return None
+    u = np.asarray(up_b, dtype=float)
+    if u.ndim == 2 and u.shape[1] == 3:
+        u = u[np.all(np.isfinite(u), axis=1)]
+        u = u.mean(axis=0) if u.shape[0] else np.full(3, np.nan)
+    if u.shape != (3,):
+        raise ValueError(f"up_b must have shape (3,) or (M, 3), got {np.shape(up_b)}")
+    norm = float(np.linalg.norm(u))
+    if not (np.isfinite(norm) and norm > 0):
+        raise ValueError(f"up_b must be a finite nonzero direction, got {u!r}")
+    return -u / norm
+
+
+def up_from_accelerometer(acc_b, gyr_b=None, *, norm_tol: float = UP_NORM_TOL,
+                          rate_max: float = UP_RATE_MAX) -> np.ndarray:
+    """Mean direction (unit, body axes) of the specific force ``acc_b`` (N, 3) over the
+    low-dynamics samples: norm within ``norm_tol`` of the median norm (any unit) and, with
+    ``gyr_b`` (N, 3, rad/s), rate below ``rate_max``.  Specific force at rest points up, so
+    this is ``up_b`` for :func:`fit_ellipsoid` / :func:`fit_hard_iron`.  Turns bias a plain
+    mean by their centripetal acceleration (simulated car: 1.2° against 0.65° of tilt), hence
+    the selection.  CalibrationError when no sample qualifies."""
+    a = np.asarray(acc_b, dtype=float)
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ValueError(f"acc_b must have shape (N, 3), got {a.shape}")
+    ok = np.all(np.isfinite(a), axis=1)
+    n = np.linalg.norm(a, axis=1)
+    if not ok.any() or not np.median(n[ok]) > 0:
+        raise CalibrationError(
+            "the accelerometer has no finite nonzero sample for the up direction"
+        )
+    ok &= np.abs(n - np.median(n[ok])) <= norm_tol * np.median(n[ok])
+    if gyr_b is not None:
+        w = np.asarray(gyr_b, dtype=float)
+        if w.shape != a.shape:
+            raise ValueError(f"gyr_b must have the shape of acc_b {a.shape}, got {w.shape}")
+        with np.errstate(invalid="ignore"):
+            ok &= np.linalg.norm(w, axis=1) < rate_max
+    if not ok.any():
+        rate = f", rate below {rate_max:g} rad/s" if gyr_b is not None else ""
+        raise CalibrationError(
+            f"no low-dynamics accelerometer sample (norm within {norm_tol:.0%} of the "
+            f"median{rate}) for the up direction"
+        )
+    u = a[ok].mean(axis=0)
+    return u / np.linalg.norm(u)
+
+
 def _check_prior(prior_offset):
     if prior_offset is None:
         return np.zeros(3), False
@@ -613,6 +716,7 @@ def _fit_planar(
     max_axis_ratio,
     max_offset_std_rel,
     notes,
+    down,
 ):
     m, n_bad, centroid, _, vec, thickness, flatness = data
     if flatness < planar_thickness:
@@ -621,7 +725,19 @@ def _fit_planar(
             "the data determine no calibration"
         )
     prior, has_prior = _check_prior(prior_offset)
-    E = _plane_frame(vec)
+    c_data, vec = _robust_plane(m, centroid, vec, min_samples)
+    if down is None:
+        centroid = c_data
+        E = _plane_frame(vec)
+    else:
+        tilt = float(np.arccos(min(abs(float(vec[:, 0] @ down)), 1.0)))
+        if tilt > MAX_PLANE_TILT_RAD:
+            raise CalibrationError(
+                f"the magnetometer samples' plane is tilted {np.degrees(tilt):.1f}° from the "
+                f"plane perpendicular to up_b (more than {np.degrees(MAX_PLANE_TILT_RAD):.0f}°): "
+                "the sensor did not turn about the vertical, or up_b is wrong"
+            )
+        E = _gravity_frame(down)
     n = E[:, 2]
     p2 = (m - centroid) @ E[:, :2]
     s = float(np.sqrt(np.mean(np.sum(p2 * p2, axis=1))))
@@ -650,17 +766,40 @@ def _fit_planar(
     norm_rms = float(np.sqrt(np.mean((r_in_plane[inl] - radius) ** 2)))
     what = "hard- and soft-iron" if soft_iron else "hard-iron"
     src = "taken from prior_offset" if has_prior else "fixed at 0"
-    notes = [
-        *notes,
-        (
-            f"planar data (thickness ratio {thickness:.3g}): only the in-plane {what} terms "
-            f"are estimated; the offset along the plane normal n = [{n[0]:.3f}, "
-            f"{n[1]:.3f}, {n[2]:.3f}] is {src}, not estimated"
-        ),
-    ]
+    nv = f"[{n[0]:.3f}, {n[1]:.3f}, {n[2]:.3f}]"
+    if down is None:
+        notes = [
+            *notes,
+            (
+                f"planar data (thickness ratio {thickness:.3g}): only the in-plane {what} "
+                f"terms are estimated, in the samples' own plane; the offset along its normal "
+                f"n = {nv} is {src}, not estimated"
+            ),
+            (
+                "plane from the samples, no up_b: soft-iron cross terms tilt it from the "
+                "horizontal and the vertical field then leaks into the horizontal components "
+                "(give up_b, the accelerometer's up direction, for a ground vehicle)"
+            ),
+        ]
+    else:
+        notes = [
+            *notes,
+            (
+                f"planar data (thickness ratio {thickness:.3g}): only the horizontal {what} "
+                f"terms are estimated, in the plane perpendicular to gravity (up_b; normal "
+                f"n = {nv}, the samples' plane is tilted {np.degrees(tilt):.2f}° from it); the "
+                f"vertical offset (along n) is {src}, not estimated"
+            ),
+        ]
     if soft_iron:
         notes.append(
-            "W is the identity along the plane normal; field_strength is the in-plane radius"
+            "W is the identity along the plane normal: the vertical soft-iron terms are not "
+            "determined by planar data; field_strength is the in-plane radius"
+        )
+    if down is not None:
+        notes.append(
+            "the in-plane offset includes the soft-iron coupling of the vertical field "
+            "(it is not the bare hard iron)"
         )
     q = _quality(m, m_cal, offset, inl, n_bad, thickness, True, norm_rms, notes, offset_std)
     return offset, W, radius, q, n
@@ -714,8 +853,10 @@ def _fit(
     max_axis_ratio,
     min_planar_coverage_rad,
     max_offset_std_rel,
+    up_b,
 ):
     _check_mode(mode)
+    down = _check_up(up_b)
     data = _prepare(mag_b, min_samples, max_nan_fraction)
     n_bad, thickness = data[1], data[5]
     notes = [f"{n_bad} NaN/inf samples dropped"] if n_bad else []
@@ -730,7 +871,7 @@ def _fit(
         max_offset_std_rel,
     )
     if mode == "planar" or (mode == "auto" and thickness < planar_thickness):
-        return _fit_planar(data, *planar_args, notes)
+        return _fit_planar(data, *planar_args, notes, down)
     try:
         return (
             *_fit_full(
@@ -768,12 +909,16 @@ def fit_hard_iron(
     planar_thickness: float = PLANAR_THICKNESS,
     min_planar_coverage_rad: float = np.pi,
     max_offset_std_rel: float = MAX_OFFSET_STD_REL,
+    up_b=None,
 ) -> HardIronCalibration:
     """Hard-iron offset and field radius by a (robust) sphere fit of ``mag_b`` (N, 3).
 
     ``mode``: ``"auto"`` (planar when the thickness ratio is below ``planar_thickness``),
-    ``"full"`` (refuses planar data) or ``"planar"`` (circle fit in the data plane; offset
-    along the normal from ``prior_offset`` or 0).  See the module docstring for refusals.
+    ``"full"`` (refuses planar data) or ``"planar"`` (circle fit in the plane perpendicular
+    to ``up_b`` when given, else in the samples' plane; offset along the normal from
+    ``prior_offset`` or 0).  ``up_b``: gravity's up direction in body axes, (3,) or
+    accelerometer samples (M, 3) whose mean is used (:func:`up_from_accelerometer` selects
+    low-dynamics ones); planar fits only.  See the module docstring for refusals.
     """
     offset, _, radius, q, normal = _fit(
         mag_b,
@@ -787,6 +932,7 @@ def fit_hard_iron(
         np.inf,
         min_planar_coverage_rad,
         max_offset_std_rel,
+        up_b,
     )
     return HardIronCalibration(offset, radius, q, plane_normal=normal)
 
@@ -803,13 +949,17 @@ def fit_ellipsoid(
     max_axis_ratio: float = MAX_AXIS_RATIO,
     min_planar_coverage_rad: float = np.pi,
     max_offset_std_rel: float = MAX_OFFSET_STD_REL,
+    up_b=None,
 ) -> EllipsoidCalibration:
     """Hard-iron offset and soft-iron matrix by a (robust) ellipsoid fit of ``mag_b`` (N, 3).
 
     ``mode``: ``"auto"`` (planar when the thickness ratio is below ``planar_thickness``),
-    ``"full"`` (refuses planar data) or ``"planar"`` (2-D ellipse in the data plane;
-    offset along the normal from ``prior_offset`` or 0; ``W`` identity along the normal).
-    See the module docstring for refusals.
+    ``"full"`` (refuses planar data) or ``"planar"`` (2-D ellipse in the plane
+    perpendicular to ``up_b`` when given, else in the samples' plane; offset along the
+    normal from ``prior_offset`` or 0; ``W`` identity along the normal).  ``up_b``:
+    gravity's up direction in body axes, (3,) or accelerometer samples (M, 3) whose mean is
+    used (:func:`up_from_accelerometer` selects low-dynamics ones); planar fits only.  See
+    the module docstring for the choice of plane and for refusals.
     """
     offset, W, F, q, normal = _fit(
         mag_b,
@@ -823,5 +973,6 @@ def fit_ellipsoid(
         max_axis_ratio,
         min_planar_coverage_rad,
         max_offset_std_rel,
+        up_b,
     )
     return EllipsoidCalibration(offset, W, F, q, plane_normal=normal)

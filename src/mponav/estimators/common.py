@@ -9,7 +9,8 @@ import numpy as np
 
 from mponav.errors import MissingStreamError
 
-__all__ = ["prepare_run", "resolve_declination", "progress_chunks", "stream_notes"]
+__all__ = ["prepare_run", "resolve_declination", "progress_chunks", "stream_notes",
+           "apply_mag_cal", "calibrated_log", "calibrated_mag_sigma"]
 
 
 def _log_date(meta):
@@ -86,7 +87,8 @@ def stream_notes(log, params) -> list[str]:
 
 def prepare_run(params, log, mag_cal=None):
     """Parameters completed for this log (declination), the notes a user should see, and
-    the log to run on (with ``mag_cal`` applied to the magnetometer)."""
+    the log to run on (with ``mag_cal`` applied to the magnetometer, :func:`apply_mag_cal`;
+    a calibration also lowers a default magnetic-heading σ, :func:`calibrated_mag_sigma`)."""
     if log.imu is None or len(log.imu) < 2:
         raise MissingStreamError("an AHRS needs an IMU stream with at least 2 samples")
     notes = stream_notes(log, params)
@@ -101,24 +103,81 @@ def prepare_run(params, log, mag_cal=None):
             f"{params.mag_learn_samples} magnetometer samples (an undisturbed start is assumed)"
         )
     if mag_cal is not None:
-        log = calibrated_log(log, mag_cal)
-        notes.append(f"magnetometer calibration applied: {type(mag_cal).__name__}")
+        log, cal_notes = apply_mag_cal(log, mag_cal, declination_rad=params.declination_rad)
+        notes += cal_notes
+        params, sigma_note = calibrated_mag_sigma(params, log, mag_cal)
+        if sigma_note:
+            notes.append(sigma_note)
     return params, notes, log
 
 
-def calibrated_log(log, mag_cal):
-    """A shallow copy of ``log`` whose magnetometer readings went through a vector
-    calibration (ellipsoid or hard-iron); the log itself is left as it was."""
-    import copy
+#: The ``mag_cal`` string that asks for the online harmonic calibration from GPS course.
+ONLINE_HARMONIC = "online-harmonic"
+#: Magnetic-heading σ (rad) used with a calibrated magnetometer (see :func:`calibrated_mag_sigma`).
+CALIBRATED_MAG_SIGMA_RAD = math.radians(3.0)
 
-    from mponav.calibration import apply_to_mag
+
+def calibrated_mag_sigma(params, log, mag_cal=None):
+    """The σ rule for a calibrated magnetometer.  The default magnetic-heading σ (20°)
+    describes an *uncalibrated* one.  When a fixed calibration (a file or object) was
+    applied, the σ was left at its default and the heading has no GPS course aid
+    (``use_course`` off, or no GPS velocity), σ becomes :data:`CALIBRATED_MAG_SIGMA_RAD`
+    (3°).  With course aid the default stays: the calibrated magnetometer's residual
+    errors are correlated in time (tilt, residual iron) and at 3° its 50 Hz samples would
+    outweigh the 1 Hz course (simulated car, harmonic calibration: EKF heading MAE 0.18°
+    at 20° against 0.26° at 3°; without course 0.68° at 20° against 0.30° at 3°).  The
+    online calibration keeps the default: its first fit comes only once the headings cover
+    half the circle, and the readings before it are uncalibrated.  A σ set by the user is
+    always kept.  Returns ``(params, note or "")``."""
+    default = type(params)().mag_heading_sigma_rad
+    course_aid = params.use_course and log.gps is not None and len(log.gps) and log.gps.has_velocity
+    if (log.mag is None or isinstance(mag_cal, str) or course_aid
+            or params.mag_heading_sigma_rad != default):
+        return params, ""
+    params = params.replace(mag_heading_sigma_rad=CALIBRATED_MAG_SIGMA_RAD)
+    return params, (f"calibrated magnetometer without course aid: magnetic heading σ lowered "
+                    f"from {math.degrees(default):.0f}° to "
+                    f"{math.degrees(CALIBRATED_MAG_SIGMA_RAD):.0f}° (set "
+                    "mag_heading_sigma_rad to choose another)")
+
+
+def apply_mag_cal(log, mag_cal, *, declination_rad: float = float("nan")):
+    """``(log, notes)``: a shallow copy of ``log`` with ``mag_cal`` applied to the
+    magnetometer readings; the log itself is left as it was.
+
+    ``mag_cal``: an ellipsoid or hard-iron calibration (applied to the vectors), a
+    :class:`~mponav.calibration.HarmonicCalibration` (applied as a rotation about the
+    vertical, :func:`mponav.calibration.apply.apply_harmonic_to_log`), or the string
+    ``"online-harmonic"`` (fitted online from GPS course,
+    :func:`mponav.calibration.apply.online_harmonic_log`, with ``declination_rad``; NaN =
+    resolved from the log as the estimators do)."""
+    from mponav.calibration import HarmonicCalibration, apply_to_mag
+    from mponav.calibration.apply import apply_harmonic_to_log, online_harmonic_log
+    from mponav.errors import ConfigError
     from mponav.log import MagStream
 
     if log.mag is None:
-        return log
+        return log, []
+    if isinstance(mag_cal, str):
+        if mag_cal != ONLINE_HARMONIC:
+            raise ConfigError(f"mag_cal: unknown calibration {mag_cal!r} "
+                              f"(a calibration object or {ONLINE_HARMONIC!r})")
+        if math.isnan(declination_rad):
+            declination_rad = resolve_declination(log)[0]
+        res = online_harmonic_log(log, declination_rad=declination_rad)
+        return res.log, res.notes
+    if isinstance(mag_cal, HarmonicCalibration):
+        return apply_harmonic_to_log(log, mag_cal)
+    import copy
+
     out = copy.copy(log)
     out.mag = MagStream(log.mag.t, apply_to_mag(mag_cal, log.mag.mag_b), log.mag.unit)
-    return out
+    return out, [f"magnetometer calibration applied: {type(mag_cal).__name__}"]
+
+
+def calibrated_log(log, mag_cal):
+    """A shallow copy of ``log`` with ``mag_cal`` applied (see :func:`apply_mag_cal`)."""
+    return apply_mag_cal(log, mag_cal)[0]
 
 
 def progress_chunks(n: int, progress, desc: str = "", chunk: int = 20000):

@@ -28,6 +28,8 @@ heading): the DJI autopilot's own estimate, not ground truth.
 
 from __future__ import annotations
 
+import math
+
 import csv
 import re
 from pathlib import Path
@@ -496,10 +498,13 @@ def read_ansfl(
                           alt[span], v_n[span])
     _util.add_note(meta, "reference position and velocity are the DJI GPS at 10 Hz (the receiver of the GPS stream)")
     fix = np.isfinite(lat) & np.isfinite(lon)
+    if "datetime_utc" in air and len(air["datetime_utc"]):
+        meta.setdefault("date", str(air["datetime_utc"])[:10])
     if fix.any() and "datetime_utc" in air:
         dd = _declination_deg(float(lat[fix][0]), float(lon[fix][0]), air["datetime_utc"])
         if dd is not None:
             meta["magnetic_declination_deg"] = dd
+            meta["declination_rad"] = math.radians(dd)  # what the estimators read
             _util.add_note(meta, f"DOT heading is magnetic, the reference is true: declination {dd:+.2f} deg (WMM) at the take-off point")
     log = SensorLog(imu=imu, mag=mag_stream, gps=gps, reference=ref, meta=meta)
     return sanitize(log, dot_file)

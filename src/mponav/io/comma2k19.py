@@ -195,7 +195,13 @@ def read_comma2k19(
 
 
 def _gps_from_ublox(t, g, rate_hz, vertical_velocity, meta) -> GpsStream:
-    lat, lon, speed, _, alt, bearing = (g[:, i] for i in range(6))
+    lat, lon, speed, utc_ms, alt, bearing = (g[:, i] for i in range(6))
+    ok = np.isfinite(utc_ms) & (utc_ms > 0)
+    if ok.any():  # the date of the drive, for the geomagnetic model (declination)
+        import datetime as _dt
+
+        day = _dt.datetime.fromtimestamp(float(utc_ms[ok][0]) / 1000.0, tz=_dt.timezone.utc)
+        meta.setdefault("date", day.date().isoformat())
     course = np.radians(bearing)
     if vertical_velocity == "zero":
         vd = np.zeros(len(t))

@@ -1,0 +1,85 @@
+"""``mponav bench {broad,flight,car}``: every method on every trial of a real dataset.
+
+The protocol, the parameter profiles and the JSON layout are in
+:mod:`mponav.evaluation.bench`.  Tables go to stdout; the data folder used, notes and the
+progress bar (tqdm, stderr) go to stderr.
+"""
+
+from __future__ import annotations
+
+import sys
+
+from mponav.evaluation.bench import BENCH_DATASETS, DEFAULT_METHODS
+
+
+def add_arguments(p) -> None:
+    from mponav.cli.main import _methods_list
+
+    p.add_argument("dataset", choices=BENCH_DATASETS,
+                   help="broad: the BROAD trials; flight: the ANSFL quadrotor session; "
+                        "car: the comma2k19 segment")
+    p.add_argument("--data", metavar="DIR", default=None,
+                   help="data directory holding broad/, ansfl-quadrotor/, comma2k19/ "
+                        "(default: $MPONAV_DATA, else ../shared/data next to the project)")
+    p.add_argument("--methods", "-m", type=_methods_list, default=list(DEFAULT_METHODS),
+                   metavar="M1[,M2,...]",
+                   help=f"comma-separated method names (default {','.join(DEFAULT_METHODS)})")
+    p.add_argument("--json", metavar="FILE", default=None,
+                   help="write the results per trial and method as JSON")
+    p.add_argument("--trials", default=None, metavar="LIST",
+                   help="BROAD trial numbers, e.g. 1,2,32 or 1-10,32 (default: all in the folder)")
+
+
+def handler(args, ui) -> int:
+    from mponav.evaluation.bench import bench_items, format_bench, parse_trials, run_bench
+    from mponav.evaluation.report import write_json
+    from mponav.io.datadir import data_dir
+
+    trials = parse_trials(args.trials)
+    base = data_dir(args.data)
+    where = "given with --data" if args.data is not None else "the configured data directory"
+    items = bench_items(args.dataset, args.data, trials)  # a clear error before any run
+    ui.info(f"data: {base} ({where}); {len(items)} trial(s); methods: {', '.join(args.methods)}")
+    bar = _Bar(ui, len(items) * len(args.methods))
+    try:
+        res = run_bench(args.dataset, data=args.data, methods=args.methods, trials=trials,
+                        progress=bar.update, on_note=lambda n: bar.write(f"note: {n}"))
+    finally:
+        bar.close()
+    ui.result(format_bench(res))
+    if args.json is not None:
+        ui.info(f"wrote {write_json(res, args.json)}")
+    return 0
+
+
+class _Bar:
+    """A tqdm bar over the runs on stderr (none when quiet or stderr is not a terminal)."""
+
+    def __init__(self, ui, total: int):
+        self.ui = ui
+        self.bar = None
+        if not ui.quiet and getattr(ui.err, "isatty", lambda: False)():
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, unit="run", file=ui.err, leave=False, dynamic_ncols=True)
+
+    def update(self, done: int, total: int, label: str) -> None:
+        if self.bar is not None:
+            self.bar.set_description(label, refresh=False)
+            self.bar.update(done - self.bar.n)
+
+    def write(self, text: str) -> None:
+        if self.bar is not None:
+            self.bar.write(text, file=self.ui.err)
+        else:
+            self.ui.info(text)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    from mponav.cli.main import main
+
+    sys.exit(main(["bench", *sys.argv[1:]]))

@@ -1,0 +1,229 @@
+"""``mponav calibrate``: fit a magnetometer calibration from a log and write it as JSON.
+
+::
+
+    mponav calibrate LOG --method {harmonic,ellipsoid,hard-iron} --out CAL.json
+                         [--reference {gps-course,reference,known-headings}] [--headings FILE]
+                         [--min-speed 3] [--mode {auto,planar,full}]
+
+``ellipsoid``/``hard-iron`` fit the raw readings (attitude-independent, planar data handled
+as :func:`mponav.calibration.fit_ellipsoid` documents, in the plane perpendicular to the
+log's low-dynamics mean accelerometer direction, recorded as ``fit.up_b``).  ``harmonic`` fits eq. 8 to pairs of
+measured tilt-compensated magnetic headings and reference headings: the GPS course while
+moving above ``--min-speed`` (default), the log's reference attitude, or a file of known
+swing headings (``--headings``: CSV ``t,heading_deg`` for true headings or
+``t,magnetic_heading_deg`` for magnetic ones, s and degrees; every magnetometer sample
+within 0.5 s of a ``t`` pairs with that heading).  True bearings have the declination
+removed (the estimator adds it back), and the file records which one was used.
+
+The fit quality goes to stdout; a fit the data do not support is refused with the reason
+(exit status 2) and no file is written: the library's guards (too few samples, heading or
+orientation coverage, conditioning, zero field, implausible ellipsoid), and here a harmonic
+fit whose residual RMS exceeds :data:`MAX_HARMONIC_RESIDUAL_DEG`.  The file gets a ``fit``
+block beside the calibration (log, reference, declination used and where it came from).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["add_arguments", "handler", "read_headings"]
+
+METHODS = ("harmonic", "ellipsoid", "hard-iron")
+#: A harmonic fit whose residual RMS exceeds this (degrees) is refused: the heading error
+#: is then not a function of the heading (a disturbance, a wrong reference, large tilts).
+MAX_HARMONIC_RESIDUAL_DEG = 10.0
+#: Above this fraction of samples trimmed as outliers a vector fit gets a warning note.
+OUTLIER_NOTE_FRACTION = 0.10
+REFERENCES = ("gps-course", "reference", "known-headings")
+
+
+def _speed(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(x) and x >= 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
+    return x
+
+
+def add_arguments(p) -> None:
+    from mponav.cli.main import _add_format
+
+    p.add_argument("log", metavar="LOG", help="log file or folder with a magnetometer")
+    p.add_argument("--method", required=True, choices=METHODS,
+                   help="harmonic (heading, eq. 8), ellipsoid (hard + soft iron) or hard-iron")
+    p.add_argument("--reference", choices=REFERENCES, default=None,
+                   help="harmonic only: reference headings (default gps-course)")
+    p.add_argument("--headings", metavar="FILE", default=None,
+                   help="known swing headings for --reference known-headings: CSV "
+                        "t,heading_deg (true) or t,magnetic_heading_deg")
+    p.add_argument("--min-speed", type=_speed, default=3.0, metavar="M/S",
+                   help="harmonic with gps-course: smallest GPS speed used (default 3 m/s)")
+    p.add_argument("--mode", choices=("auto", "planar", "full"), default="auto",
+                   help="ellipsoid/hard-iron: planar data handling (default auto)")
+    p.add_argument("--out", "-o", required=True, metavar="CAL.json", help="calibration file to write")
+    _add_format(p)
+
+
+def read_headings(path) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Known headings file → ``(t [s], ψ [rad], magnetic)``; MponavError naming the file."""
+    from mponav.errors import LogFormatError
+
+    p = Path(path)
+    if not p.is_file():
+        raise LogFormatError(p, "headings file not found")
+    lines = [ln.strip() for ln in p.read_text(encoding="utf-8", errors="replace").splitlines()]
+    lines = [ln for ln in lines if ln and not ln.startswith("#")]
+    if not lines:
+        raise LogFormatError(p, "headings file is empty")
+    header = [h.strip().lower() for h in lines[0].split(",")]
+    if len(header) != 2 or header[0] != "t" or header[1] not in ("heading_deg", "magnetic_heading_deg"):
+        raise LogFormatError(
+            p, f"header must be 't,heading_deg' or 't,magnetic_heading_deg', got {lines[0]!r}")
+    rows = []
+    for i, ln in enumerate(lines[1:], start=2):
+        try:
+            a, b = (float(x) for x in ln.split(","))
+        except ValueError:
+            raise LogFormatError(p, f"data line {i}: expected two numbers, got {ln!r}") from None
+        if not (math.isfinite(a) and math.isfinite(b)):
+            raise LogFormatError(p, f"data line {i}: non-finite value in {ln!r}")
+        rows.append((a, b))
+    if not rows:
+        raise LogFormatError(p, "headings file has no data rows")
+    arr = np.array(rows)
+    return arr[:, 0], np.radians(arr[:, 1]), header[1] == "magnetic_heading_deg"
+
+
+def _fit_harmonic(args, log, ui):
+    from mponav.calibration import CalibrationError, HarmonicCalibration
+    from mponav.calibration.apply import harmonic_pairs_from_log
+    from mponav.errors import ConfigError
+    from mponav.estimators.common import resolve_declination
+
+    reference = args.reference or "gps-course"
+    headings, magnetic = None, False
+    if reference == "known-headings":
+        if args.headings is None:
+            raise ConfigError("--reference known-headings needs --headings FILE")
+        t_k, psi_k, magnetic = read_headings(args.headings)
+        headings = (t_k, psi_k)
+    elif args.headings is not None:
+        raise ConfigError("--headings is only used with --reference known-headings")
+    decl, why = resolve_declination(log)
+    if not (reference == "known-headings" and magnetic):
+        ui.note(why)
+    t, pm, pr, tilt = harmonic_pairs_from_log(
+        log, reference, declination_rad=decl, headings=headings, headings_magnetic=magnetic,
+        min_speed=args.min_speed)
+    for n in tilt.notes:
+        ui.note(n)
+    cal = HarmonicCalibration.fit(pm, pr)
+    if math.degrees(cal.rms_residual) > MAX_HARMONIC_RESIDUAL_DEG:
+        raise CalibrationError(
+            f"the harmonic fit leaves a residual RMS of {math.degrees(cal.rms_residual):.1f}° "
+            f"(more than {MAX_HARMONIC_RESIDUAL_DEG:g}°): the heading error is not a function "
+            "of the heading here (magnetic disturbance, wrong reference, or large tilts)")
+    span = (float(t.min()), float(t.max())) if t.size else (None, None)
+    fit_info = {"reference": reference, "declination_rad": decl, "declination_source": why,
+                "pairs": int(t.size), "tilt": "accelerometer, low-passed, GPS-compensated"
+                if tilt.gps_compensated else "accelerometer, low-passed"}
+    if reference == "gps-course":
+        fit_info["min_speed_m_s"] = args.min_speed
+    if reference == "known-headings":
+        fit_info["headings_file"] = str(args.headings)
+        fit_info["headings"] = "magnetic" if magnetic else "true"
+    coef = ", ".join(f"{k} = {math.degrees(v):+.3f}" for k, v in zip("ABCDE", cal.coefficients))
+    largest = math.degrees(np.max(np.abs(cal.correction(np.linspace(-np.pi, np.pi, 361)))))
+    lines = [
+        f"harmonic calibration from {t.size} heading pairs ({reference}):",
+        f"  δψ = A + B sin ψ + C cos ψ + D sin 2ψ + E cos 2ψ, degrees: {coef}",
+        (f"  fit residual RMS {math.degrees(cal.rms_residual):.3f}°, heading coverage "
+         f"{math.degrees(cal.coverage_rad):.1f}°, regressor condition {cal.condition:.2f}"),
+        f"  largest correction {largest:.2f}°",
+    ]
+    return cal, span, fit_info, lines
+
+
+def _fit_vector(args, log):
+    from mponav.calibration import CalibrationError, fit_ellipsoid, fit_hard_iron
+    from mponav.calibration.ellipsoid import up_from_accelerometer
+    from mponav.errors import ConfigError
+
+    if args.reference is not None or args.headings is not None:
+        raise ConfigError(f"--reference/--headings apply to --method harmonic, not {args.method}")
+    fit = fit_ellipsoid if args.method == "ellipsoid" else fit_hard_iron
+    # Planar data: fit in the plane perpendicular to gravity, not the samples' own plane
+    # (soft-iron cross terms tilt that one and leak the vertical field into x/y).
+    up, up_note = None, "no accelerometer: a planar fit uses the samples' own plane"
+    if log.imu is not None and len(log.imu):
+        try:
+            up = up_from_accelerometer(log.imu.acc_b, log.imu.gyr_b)
+            up_note = None
+        except CalibrationError as exc:
+            up_note = f"{exc}: a planar fit uses the samples' own plane"
+    cal = fit(log.mag.mag_b, mode=args.mode, up_b=up)
+    q = cal.quality
+    unit = log.mag.unit
+    size = cal.field_strength if args.method == "ellipsoid" else cal.radius
+    offset = ", ".join(f"{v:.3f}" for v in cal.offset)
+    size_name = "field strength" if args.method == "ellipsoid" else "radius"
+    lines = [
+        (f"{args.method} calibration from {q.n_samples} samples "
+         f"({q.n_nan_dropped} non-finite dropped, {q.n_outliers} outliers):"),
+        f"  offset [{offset}] {unit}, {size_name} {size:.3f} {unit}",
+        (f"  norm residual RMS {q.norm_rms:.3f} {unit}; norm spread "
+         f"{100 * q.norm_spread_before:.2f}% before, {100 * q.norm_spread_after:.2f}% after"),
+        (f"  thickness ratio {q.thickness_ratio:.3f}, sphere coverage "
+         f"{100 * q.sphere_coverage:.0f}%, largest offset std {q.offset_std_max:.3g} {unit}"),
+    ]
+    if args.method == "ellipsoid":
+        lines.insert(2, "  W = " + "; ".join("[" + ", ".join(f"{v:.4f}" for v in row) + "]"
+                                            for row in cal.W))
+    lines += [f"  note: {n}" for n in q.notes]
+    if up_note and q.planar:
+        lines.append(f"  note: {up_note}")
+    if q.n_outliers > OUTLIER_NOTE_FRACTION * q.n_samples:
+        lines.append(f"  note: {100 * q.n_outliers / q.n_samples:.0f}% of the samples were trimmed "
+                     "as outliers: the field is not one ellipsoid over this log (a disturbance "
+                     "in part of it?); check the calibrated heading before using the file")
+    span = (float(log.mag.t[0]), float(log.mag.t[-1]))
+    fit_info = {"mode": args.mode, "up_b": None if up is None else [float(v) for v in up]}
+    return cal, span, fit_info, lines
+
+
+def handler(args, ui) -> int:
+    from mponav.calibration import CalibrationError, save_calibration
+    from mponav.cli.main import _describe_log, _read_log
+    from mponav.errors import MissingStreamError
+
+    log = _read_log(args.log, args.format, args.opt)
+    ui.info(_describe_log(log, args.log))
+    if log.mag is None or not len(log.mag):
+        raise MissingStreamError(f"{args.log}: the log has no magnetometer samples to calibrate")
+    try:
+        if args.method == "harmonic":
+            cal, span, fit_info, lines = _fit_harmonic(args, log, ui)
+        else:
+            cal, span, fit_info, lines = _fit_vector(args, log)
+    except CalibrationError as exc:
+        raise CalibrationError(f"{args.log}: calibration refused: {exc}") from None
+    for ln in lines:
+        ui.result(ln)
+    out = Path(args.out)
+    if out.parent != Path(""):
+        out.parent.mkdir(parents=True, exist_ok=True)
+    save_calibration(out, cal, t_start=span[0], t_end=span[1], mag_unit=log.mag.unit)
+    # what the fit came from, beside the calibration file's own fields
+    doc = json.loads(out.read_text(encoding="utf-8"))
+    doc["fit"] = {"log": str(args.log), "method": args.method, **fit_info}
+    out.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    ui.info(f"wrote {out}")
+    return 0
