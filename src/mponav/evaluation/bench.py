@@ -126,11 +126,15 @@ FLIGHT_PARAMS: dict[str, dict] = {
     "mpo": {"acc_compensation": "gps-difference", "acc_lowpass_s": 2.0},
 }
 
-#: comma2k19: the simulated-car defaults plus the 2 s low-pass of the specific force (a
-#: phone on a windshield vibrates more than the simulated IMU): EKF roll MAE 0.38° → 0.24°,
-#: MPO roll 0.72° → 0.54°, pitch 5.76° → 5.35°; on the simulated car the low-pass costs
-#: pitch (0.27° → 0.35°), so it is not a global default.
-CAR_PARAMS: dict[str, dict] = {"ekf": {"acc_lowpass_s": 2.0}, "mpo": {"acc_lowpass_s": 2.0}}
+#: comma2k19: the simulated-car defaults plus
+#: * the 2 s low-pass of the specific force (a phone on a windshield vibrates more than the
+#:   simulated IMU): EKF roll MAE 0.38° → 0.24°, MPO roll 0.72° → 0.54°; on the simulated
+#:   car it costs pitch (0.27° → 0.35°), so it is not a global default;
+#: * no magnetometer: the car body disturbs it (a magnetometer-only heading is 60° off
+#:   true heading here, see the peers), so the heading comes from the GPS course and the
+#:   gyro, as the dataset's README says: EKF yaw MAE 2.52° → 1.05°, MPO 2.06° → 0.97°.
+_CAR_AHRS = {"acc_lowpass_s": 2.0, "use_mag": False}
+CAR_PARAMS: dict[str, dict] = {"ekf": dict(_CAR_AHRS), "mpo": dict(_CAR_AHRS)}
 
 PROFILES = {"broad": BROAD_PARAMS, "flight": FLIGHT_PARAMS, "car": CAR_PARAMS}
 for _profile in PROFILES.values():  # the paper's fixed-design MPO runs on the MPO's noise model
