@@ -17,7 +17,7 @@ from mponav.estimators.base import Estimate
 from mponav.evaluation.metrics import ANGLES, euler_errors
 from mponav.log import ReferenceStream
 
-__all__ = ["break_wraps", "plot_attitude", "plot_errors", "plot_comparison"]
+__all__ = ["break_wraps", "plot_attitude", "plot_errors", "plot_comparison", "plot_trajectory"]
 
 #: At most this many points per line (decimated by a stride: the figure cannot show more).
 MAX_POINTS = 20000
@@ -129,3 +129,41 @@ def plot_comparison(ref: ReferenceStream, estimates: Sequence[Estimate], out_dir
         plot_errors(ref, estimates, out_dir / f"{prefix}errors.png",
                     title=f"{label}attitude errors (estimate − reference)", skip_s=skip_s),
     ]
+
+
+def plot_trajectory(log, estimates: Sequence[Estimate], path, *, title: str | None = None) -> Path:
+    """North-east track (m about the first reference or GPS point) of the reference, the GPS
+    fixes and each estimate with a position (``extra["lat"]``, ``["lon"]``)."""
+    from matplotlib.figure import Figure
+
+    from mponav import earth
+
+    ref, gps = log.reference, log.gps
+    if ref is not None and ref.has_position and len(ref.t):
+        lat0, lon0 = float(ref.lat[0]), float(ref.lon[0])
+    else:
+        lat0, lon0 = float(np.nanmean(gps.lat)), float(np.nanmean(gps.lon))
+    R_N, R_E = earth.radii(lat0)
+
+    def ne(lat, lon):
+        return (np.asarray(lat) - lat0) * R_N, (np.asarray(lon) - lon0) * R_E * np.cos(lat0)
+
+    fig = Figure(figsize=(8, 8), layout="constrained")
+    ax = fig.subplots()
+    if ref is not None and ref.has_position:
+        n, e = ne(*_decimate(ref.lat, ref.lon))
+        ax.plot(e, n, "k-", lw=2, label="reference", alpha=0.6)
+    if gps is not None and len(gps):
+        n, e = ne(gps.lat, gps.lon)
+        ax.plot(e, n, ".", ms=3, color="tab:gray", label="GPS")
+    for est in estimates:
+        n, e = ne(*_decimate(est.extra["lat"], est.extra["lon"]))
+        ax.plot(e, n, "-", lw=1, label=est.method)
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    if title:
+        ax.set_title(title)
+    return _save(fig, path)

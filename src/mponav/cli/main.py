@@ -4,9 +4,12 @@ Subcommands (``mponav <command> --help`` for each)::
 
     mponav demo [--out DIR] [--seed N]
     mponav simulate {car,flight} --out DIR [--seed N] [--duration S] [--gps-outage T0:T1 ...]
-    mponav run LOG --method ekf --out FILE.csv [--format F] [--mag-cal CAL.json]
+    mponav run LOG --method ekf --out FILE.csv [--format F] [--mag-cal CAL.json|online-harmonic]
     mponav compare LOG --methods ekf,mpo [--json FILE] [--plot DIR] [--skip S] [--format F]
     mponav convert IN OUT [--format F]
+    mponav sweep LOG [--horizons 2,4] [--terms 5,10] [--json FILE]
+    mponav calibrate LOG --method {harmonic,ellipsoid,hard-iron} --out CAL.json
+    mponav bench {broad,flight,car} [--data DIR] [--methods M1,M2] [--json FILE]
 
 Output: results (tables) go to stdout; notes, progress bars and "wrote ..." lines go to
 stderr, and ``-q`` silences them.  Errors: every :class:`~mponav.errors.MponavError` and
@@ -40,6 +43,9 @@ PROG = "mponav"
 #: Seeds and lengths of the demo's two simulated runs (fixed so the demo is reproducible).
 # the full-length scenarios with the fixed seeds the acceptance figures are quoted on
 DEMO_SCENARIOS = {"car": {"seed": 0, "duration_s": 300.0}, "flight": {"seed": 0, "duration_s": 300.0}}
+#: The demo's methods (those importable here): the paper's two AHRS, the MPO's fixed
+#: design, and the INS/GPS filters (the peers need real data: see ``mponav bench``).
+DEMO_METHODS = ("ekf", "mpo", "mpo-paper", "ins-ekf", "ins-mpo")
 
 
 # ---- console -----------------------------------------------------------------------------
@@ -118,6 +124,8 @@ def _load_mag_cal(path: str | None, log, ui: Ui):
     the log's magnetometer unit; None without the option."""
     if path is None:
         return None
+    if path == "online-harmonic":  # fitted online from GPS course by the estimator's run
+        return path
     from mponav.calibration import load_calibration
 
     if log.mag is None:
@@ -212,11 +220,16 @@ def _write_estimate_csv(est, path) -> Path:
 
     q = q_canonical(est.q_wxyz)
     data = np.column_stack([est.t, np.degrees(est.euler()), q])
+    header, fmt = "t,roll,pitch,yaw,qw,qx,qy,qz", ["%.6f"] + ["%.6f"] * 3 + ["%.9f"] * 4
+    x = est.extra or {}
+    if all(k in x for k in ("lat", "lon", "alt", "v_n")):  # an INS: position and velocity too
+        data = np.column_stack([data, np.degrees(x["lat"]), np.degrees(x["lon"]), x["alt"], x["v_n"]])
+        header += ",lat,lon,alt,vn,ve,vd"
+        fmt += ["%.9f", "%.9f", "%.3f"] + ["%.4f"] * 3
     path = Path(path)
     if path.parent != Path(""):
         path.parent.mkdir(parents=True, exist_ok=True)
-    np.savetxt(path, data, delimiter=",", header="t,roll,pitch,yaw,qw,qx,qy,qz", comments="",
-               fmt=["%.6f"] + ["%.6f"] * 3 + ["%.9f"] * 4)
+    np.savetxt(path, data, delimiter=",", header=header, comments="", fmt=fmt)
     return path
 
 
@@ -245,10 +258,20 @@ def _compare(log, log_label: str, estimators: dict, ui: Ui, *, mag_cal=None, ski
     ui.result(comparison_table(results, title=title or f"{log_label} ({len(log.imu)} IMU samples)"))
     if broad_errors:
         ui.result(quaternion_table(results))
+    from mponav.evaluation.nav_metrics import has_position, nav_metrics, nav_table
+
+    nav_results = {}
+    if log.reference.has_position:
+        nav_results = {e.method: nav_metrics(e, log.reference, skip_s=skip_s)
+                       for e in estimates if has_position(e)}
+    if nav_results:
+        ui.result(nav_table(nav_results))
     extra = {"skip_s": skip_s}
     if "reference_kind" in log.meta:  # e.g. an autopilot's own estimate, not ground truth
         extra["reference_kind"] = log.meta["reference_kind"]
     report = report_dict(results, log=log_label, samples=len(log.imu), notes=notes, **extra)
+    if nav_results:
+        report["navigation"] = nav_results
     written = []
     if json_path is not None:
         written.append(write_json(report, json_path))
@@ -257,6 +280,11 @@ def _compare(log, log_label: str, estimators: dict, ui: Ui, *, mag_cal=None, ski
 
         written += plot_comparison(log.reference, estimates, plot_dir, title=title or log.name,
                                    skip_s=skip_s)
+        if nav_results:
+            from mponav.plots import plot_trajectory
+
+            written.append(plot_trajectory(log, [e for e in estimates if has_position(e)],
+                                           Path(plot_dir) / "trajectory.png", title=title or log.name))
     for p in written:
         ui.info(f"wrote {p}")
     return report, written
@@ -313,7 +341,8 @@ def _add_format(p):
 
 def _add_mag_cal(p):
     p.add_argument("--mag-cal", metavar="CAL.json", default=None,
-                   help="magnetometer calibration file to apply")
+                   help="magnetometer calibration file to apply (mponav calibrate), or "
+                        "'online-harmonic' to fit one online from GPS course")
 
 
 def _add_simulate(p):
@@ -398,7 +427,7 @@ def _cmd_demo(args, ui: Ui) -> int:
     from mponav.io import write_native
     from mponav.sim import simulate
 
-    names = available_methods()
+    names = [m for m in DEMO_METHODS if m in available_methods()]
     if not names:
         raise ConfigError("no estimator can be imported here (see 'mponav compare --help')")
     out = Path(args.out)
@@ -451,6 +480,19 @@ class Command:
     handler: Callable[[argparse.Namespace, Ui], int]
 
 
+def _lazy(module: str) -> tuple[Callable, Callable]:
+    """``add_arguments`` and ``handler`` of a subcommand module, imported when used."""
+    import importlib
+
+    def add(p):
+        return importlib.import_module(module).add_arguments(p)
+
+    def handle(args, ui):
+        return importlib.import_module(module).handler(args, ui)
+
+    return add, handle
+
+
 COMMANDS: dict[str, Command] = {
     "demo": Command("simulate a car and a flight, compare every method (quick start)",
                     _add_demo, _cmd_demo),
@@ -459,6 +501,12 @@ COMMANDS: dict[str, Command] = {
     "compare": Command("compare estimators against the log's reference attitude",
                        _add_compare, _cmd_compare),
     "convert": Command("convert a log to the native format", _add_convert, _cmd_convert),
+    "sweep": Command("MPO horizon / Kautz-terms sweep beside the EKF (the paper's Table 4)",
+                     *_lazy("mponav.cli.sweep")),
+    "calibrate": Command("fit a magnetometer calibration (harmonic, ellipsoid, hard-iron)",
+                         *_lazy("mponav.cli.calibrate")),
+    "bench": Command("benchmark the methods on real data (BROAD, flight, car)",
+                     *_lazy("mponav.cli.bench")),
 }
 
 

@@ -17,7 +17,16 @@ __all__ = ["Estimate", "METHODS", "available_methods", "make_estimator", "descri
 #: method name -> ("module", "ClassName", one-line description)
 METHODS: dict[str, tuple[str, str, str]] = {
     "ekf": ("mponav.estimators.ekf", "EkfAhrs", "Extended Kalman filter AHRS (paper's baseline)"),
-    "mpo": ("mponav.estimators.mpo", "MpoAhrs", "Model Predictive Observer AHRS (the paper's method)"),
+    "mpo": ("mponav.estimators.mpo", "MpoAhrs",
+            "Model Predictive Observer AHRS (the paper's method, with a start-up schedule)"),
+    "mpo-paper": ("mponav.estimators.mpo", "MpoPaperAhrs",
+                  "Model Predictive Observer AHRS, the paper's fixed design (no start-up schedule)"),
+    "vqf": ("mponav.estimators.peers", "VqfAhrs", "VQF, online (package vqf, defaults)"),
+    "vqf-offline": ("mponav.estimators.peers", "OfflineVqfAhrs", "VQF, offline (acausal; vqf)"),
+    "fusion": ("mponav.estimators.peers", "FusionAhrs", "x-io Fusion (imufusion, README settings)"),
+    "madgwick": ("mponav.estimators.peers", "MadgwickAhrs", "Madgwick MARG (package ahrs, β 0.041)"),
+    "ins-ekf": ("mponav.estimators.ins_ekf", "InsEkf", "INS/GPS extended Kalman filter (15-state error state)"),
+    "ins-mpo": ("mponav.estimators.ins_mpo", "InsMpo", "INS/GPS Model Predictive Observer (gain from observer_gain)"),
 }
 
 

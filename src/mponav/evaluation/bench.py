@@ -288,6 +288,10 @@ def evaluate(dataset: str, est, log) -> dict:
         r = attitude_metrics(est, log.reference)
         if dataset == "flight":
             r["yaw_offset_removed"] = _yaw_offset_removed(est, log.reference)
+        from mponav.evaluation.nav_metrics import has_position, nav_metrics
+
+        if has_position(est) and log.reference.has_position:  # an INS: where it was, too
+            r["navigation"] = nav_metrics(est, log.reference)
     r["runtime_s"] = float(est.runtime_s)
     r["samples"] = len(est.t)
     return r
@@ -456,5 +460,10 @@ def format_bench(res: dict) -> str:
                 y = r[m]["yaw_offset_removed"]
                 lines.append(m.ljust(nw) + "  " + "  ".join(
                     _f(y[k], 9) for k in ("offset_deg", "mae_deg", "std_deg", "rmse_deg")))
+        nav = {m: r[m]["navigation"] for m in methods if "navigation" in r[m]}
+        if nav:
+            from mponav.evaluation.nav_metrics import nav_table
+
+            lines += ["", nav_table(nav)]
         lines.append("")
     return "\n".join(lines).rstrip()

@@ -1,0 +1,272 @@
+"""Loosely coupled INS/GPS extended Kalman filter (``ins-ekf``), 15-state error state.
+
+Process and measurement models from :mod:`mponav.models.ins`, mechanisation from
+:mod:`mponav.ins.strapdown`, everything else shared with the MPO in
+:mod:`mponav.estimators.ins_core`.
+
+Kalman algebra: at every IMU sample ``P ← Φ P Φᵀ + Q dt`` with ``Φ = I + F dt`` (F from the
+current estimate and the step's specific force); updates in Joseph form with a linear solve
+(no inverse of S), a hard χ² gate (a measurement whose normalised innovation squared
+exceeds the gate is not used, and counted).  While the heading is still unknown (no
+magnetometer, vehicle not yet moving) the yaw row of every gain is zeroed, so that GPS
+velocity does not drag an arbitrary yaw through a linearisation that does not hold.
+
+``Estimate.extra``: ``lat``, ``lon`` (rad), ``alt`` (m), ``v_n`` (m/s), ``gyro_bias_b``,
+``acc_bias_b``, ``P_diag`` (N, 15) per IMU sample; ``gps_t``, ``gps_nis`` (G, 2: position,
+velocity; NaN when not used), ``gps_P`` (G, 15, 15, after the updates) per accepted-for-
+screening GPS fix, ``gps_k`` (IMU sample index of each fix).  ``info``: ``notes``,
+``counts`` (updates), ``rejected`` ({reason: count}).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from numba import njit
+
+from mponav.estimators import ins_core as core
+from mponav.estimators.base import Estimate
+from mponav.estimators.common import prepare_run, progress_chunks
+from mponav.estimators.ins_core import InsParams
+from mponav.models import ins as model
+from mponav.models.ahrs import dcm_from_quat
+
+__all__ = ["InsEkf", "ins_ekf_step"]
+
+
+@njit(cache=True)
+def ekf_predict(s, P, p, dt):
+    nav = s[core.S_NAV : core.S_NAV + 10]
+    C = dcm_from_quat(nav[6:10])
+    F = model.error_jacobian(nav[0], nav[2], nav[3:6], C, s[core.S_FN : core.S_FN + 3],
+                             p[core.P_TAU_G], p[core.P_TAU_A])
+    Phi = F * dt
+    for i in range(15):
+        Phi[i, i] += 1.0
+    P2 = Phi @ P @ Phi.T
+    q = (0.0, 0.0, 0.0, p[core.P_VRW] ** 2, p[core.P_ARW] ** 2, p[core.P_BG_RW] ** 2,
+         p[core.P_BA_RW] ** 2)
+    for i in range(3):
+        P2[3 + i, 3 + i] += q[3] * dt
+        P2[6 + i, 6 + i] += q[4] * dt
+        P2[9 + i, 9 + i] += q[5] * dt
+        P2[12 + i, 12 + i] += q[6] * dt
+    P[:, :] = 0.5 * (P2 + P2.T)
+
+
+@njit(cache=True)
+def kf_update(s, P, nu, H, r, gate, freeze_yaw):
+    """Gated Kalman update with diagonal measurement variances ``r``.  Returns
+    ``(accepted, nis)``; a rejected measurement leaves state and P untouched."""
+    m = nu.shape[0]
+    PHt = P @ H.T
+    S = H @ PHt
+    for i in range(m):
+        S[i, i] += r[i]
+    nis = nu @ np.linalg.solve(S, nu)
+    if not nis <= gate:
+        return False, nis
+    K = np.linalg.solve(S, PHt.T).T
+    if freeze_yaw:
+        K[8, :] = 0.0
+    dx = K @ nu
+    IKH = -K @ H
+    for i in range(15):
+        IKH[i, i] += 1.0
+    KRK = np.zeros((15, 15))
+    for j in range(m):
+        for a in range(15):
+            for b in range(15):
+                KRK[a, b] += K[a, j] * r[j] * K[b, j]
+    P2 = IKH @ P @ IKH.T + KRK
+    P[:, :] = 0.5 * (P2 + P2.T)
+    nav = s[core.S_NAV : core.S_NAV + 10].copy()
+    bg = s[core.S_BG : core.S_BG + 3].copy()
+    ba = s[core.S_BA : core.S_BA + 3].copy()
+    model.inject_nav_error(nav, bg, ba, dx)
+    s[core.S_NAV : core.S_NAV + 10] = nav
+    s[core.S_BG : core.S_BG + 3] = bg
+    s[core.S_BA : core.S_BA + 3] = ba
+    return True, nis
+
+
+@njit(cache=True)
+def ekf_init(s, P, p, t):
+    sig_yaw, sig_v = core.align_init(s, p, t)
+    P[:, :] = 0.0
+    P[0, 0] = P[1, 1] = p[core.P_SIG_POS_H] ** 2
+    P[2, 2] = p[core.P_SIG_POS_V] ** 2
+    for i in range(3):
+        P[3 + i, 3 + i] = sig_v**2
+        P[9 + i, 9 + i] = p[core.P_P0_BG] ** 2
+        P[12 + i, 12 + i] = p[core.P_P0_BA] ** 2
+    P[6, 6] = P[7, 7] = p[core.P_P0_TILT] ** 2
+    P[8, 8] = sig_yaw**2
+
+
+@njit(cache=True)
+def _reinit_pos_vel(P, p, vel_ok):
+    for i in range(6):
+        P[i, :] = 0.0
+        P[:, i] = 0.0
+    P[0, 0] = P[1, 1] = p[core.P_SIG_POS_H] ** 2
+    P[2, 2] = p[core.P_SIG_POS_V] ** 2
+    sv = p[core.P_SIG_VEL] if vel_ok else p[core.P_P0_VEL]
+    for i in range(3, 6):
+        P[i, i] = sv * sv
+
+
+@njit(cache=True)
+def ekf_gps(s, P, p, t, row, nis_row, lag):
+    freeze = s[core.S_YAW_OK] == 0.0
+    v_g = row[4:7]
+    vel_ok = np.isfinite(v_g[0]) and np.isfinite(v_g[1]) and np.isfinite(v_g[2])
+    if vel_ok and core.course_yaw_reset(s, p, v_g):
+        P[8, :] = 0.0
+        P[:, 8] = 0.0
+        P[8, 8] = p[core.P_SIG_COURSE] ** 2
+        freeze = False
+    lever = p[core.P_LEVER : core.P_LEVER + 3]
+    nu, H = model.gps_position_innovation(s[core.S_NAV : core.S_NAV + 10], row[1], row[2], row[3],
+                                          lever, lag)
+    ok, nis = kf_update(s, P, nu, H, core.pos_noise(p), p[core.P_GATE_POS], freeze)
+    nis_row[0] = nis
+    if ok:
+        s[core.S_N_POS] += 1.0
+        s[core.S_N_REJ_RUN] = 0.0
+        s[core.S_T_POS] = row[0]
+    else:
+        s[core.S_N_POS_GATED] += 1.0
+        s[core.S_N_REJ_RUN] += 1.0
+        if s[core.S_N_REJ_RUN] >= p[core.P_GATE_RESET]:
+            _reinit_pos_vel(P, p, core.reset_to_fix(s, p, row, t))
+            return
+    if vel_ok:
+        nu, H = model.gps_velocity_innovation(s[core.S_NAV : core.S_NAV + 10], v_g,
+                                              core.omega_corrected(s), lever)
+        ok, nis = kf_update(s, P, nu, H, core.vel_noise(p), p[core.P_GATE_VEL], freeze)
+        nis_row[1] = nis
+        if ok:
+            s[core.S_N_VEL] += 1.0
+        else:
+            s[core.S_N_VEL_GATED] += 1.0
+
+
+@njit(cache=True)
+def ins_ekf_step(s, P, p, t, gyr, acc, mags, gps, nis_out, P_out):
+    """One IMU sample with the magnetometer samples and screened GPS rows
+    ``(t, lat, lon, alt, vn, ve, vd)`` that arrived since the previous one.  ``nis_out``
+    (len(gps), 2) and ``P_out`` (len(gps), 15, 15) receive each fix's NIS and covariance."""
+    if s[core.S_INIT] == 0.0:
+        if core.align_accumulate(s, p, t, gyr, acc, mags, gps):
+            ekf_init(s, P, p, t)
+        return
+    dt = core.propagate(s, t, gyr, acc)
+    ekf_predict(s, P, p, dt)
+    for i in range(gps.shape[0]):
+        ekf_gps(s, P, p, t, gps[i], nis_out[i], t - gps[i, 0])
+        P_out[i] = P
+    if p[core.P_USE_MAG] > 0.0 and s[core.S_YAW_OK] > 0.0:
+        for i in range(mags.shape[0]):
+            if not core.mag_ok(s, p, t, mags[i]):
+                continue
+            nu, H, _ = model.heading_innovation(s[core.S_NAV : core.S_NAV + 10], mags[i], p[core.P_DECL])
+            ok, _ = kf_update(s, P, np.array([nu]), H, np.array([p[core.P_SIG_MAG] ** 2]),
+                              p[core.P_GATE_HEADING], False)
+            if ok:
+                s[core.S_N_MAG] += 1.0
+            else:
+                s[core.S_N_MAG_GATED] += 1.0
+
+
+@njit(cache=True)
+def ins_ekf_kernel(s, P, p, t, gyr, acc, mag, mag_hi, gps, gps_hi, k0, k1,
+                   q_out, nav_out, bg_out, ba_out, pd_out, nis_out, gP_out, gk_out):
+    for k in range(k0, k1):
+        m_lo = mag_hi[k - 1] if k > 0 else 0
+        g_lo = gps_hi[k - 1] if k > 0 else 0
+        g_hi = gps_hi[k]
+        ins_ekf_step(s, P, p, t[k], gyr[k], acc[k], mag[m_lo : mag_hi[k]], gps[g_lo:g_hi],
+                     nis_out[g_lo:g_hi], gP_out[g_lo:g_hi])
+        for g in range(g_lo, g_hi):
+            gk_out[g] = k
+        if s[core.S_INIT] > 0.0:
+            nav_out[k] = s[core.S_NAV : core.S_NAV + 10]
+            q_out[k] = s[core.S_NAV + 6 : core.S_NAV + 10]
+            bg_out[k] = s[core.S_BG : core.S_BG + 3]
+            ba_out[k] = s[core.S_BA : core.S_BA + 3]
+            for i in range(15):
+                pd_out[k, i] = P[i, i]
+
+
+class InsEkf:
+    """INS/GPS EKF.  Streaming: ``reset()`` then ``step(...)`` per IMU sample; batch:
+    ``run(log)`` (the same kernel)."""
+
+    name = "ins-ekf"
+
+    def __init__(self, params: InsParams | None = None):
+        self.params = params if params is not None else InsParams()
+        self.reset()
+
+    @classmethod
+    def from_options(cls, **kw) -> InsEkf:
+        return cls(InsParams.from_options(**kw))
+
+    def reset(self) -> None:
+        self.state = core.new_state()
+        self.P = np.zeros((15, 15))
+        self._p = self.params.to_array()
+
+    def get_state(self):
+        return self.state.copy(), self.P.copy()
+
+    def set_state(self, saved) -> None:
+        self.state, self.P = saved[0].copy(), saved[1].copy()
+
+    def step(self, t: float, gyr_b, acc_b, mag_b=None, gps=None) -> np.ndarray:
+        """One IMU sample (rad/s, m/s²); ``mag_b`` (3,) or (M, 3) magnetometer samples since
+        the previous IMU sample; ``gps`` rows ``(t, lat, lon, alt, vn, ve, vd)`` (rad, m,
+        m/s) likewise, already screened (time order, finite position).  Returns ``nav``
+        (lat, lon, alt, v_n, q_wxyz), NaN before the alignment is done."""
+        mags = np.zeros((0, 3)) if mag_b is None else np.atleast_2d(np.asarray(mag_b, float))
+        rows = np.zeros((0, 7)) if gps is None else np.atleast_2d(np.asarray(gps, float))
+        if rows.shape[1] != 7:
+            raise ValueError(f"gps rows must be (t, lat, lon, alt, vn, ve, vd), got shape {rows.shape}")
+        n = rows.shape[0]
+        ins_ekf_step(self.state, self.P, self._p, float(t), np.asarray(gyr_b, float),
+                     np.asarray(acc_b, float), np.ascontiguousarray(mags), np.ascontiguousarray(rows),
+                     np.full((n, 2), np.nan), np.zeros((n, 15, 15)))
+        if self.state[core.S_INIT] == 0.0:
+            return np.full(10, np.nan)
+        return self.state[core.S_NAV : core.S_NAV + 10].copy()
+
+    def run(self, log, *, progress=False, mag_cal=None) -> Estimate:
+        core.check_log(log)
+        params, notes, log = prepare_run(self.params, log, mag_cal)
+        self.params_used = params
+        p = params.to_array()
+        arrays, rejected = core.stream_arrays(log)
+        t, gps = arrays[0], arrays[5]
+        n, G = len(t), len(gps)
+        out = core.output_arrays(n)
+        pd = np.full((n, 15), np.nan)
+        nis = np.full((G, 2), np.nan)
+        gP = np.full((G, 15, 15), np.nan)
+        gk = np.full(G, -1, dtype=np.int64)
+        s, P = core.new_state(), np.zeros((15, 15))
+        t0 = time.perf_counter()
+        for k0, k1 in progress_chunks(n, progress, desc=self.name):
+            ins_ekf_kernel(s, P, p, *arrays, k0, k1, out["q"], out["nav"], out["bg"], out["ba"],
+                           pd, nis, gP, gk)
+        runtime = time.perf_counter() - t0
+        self.state, self.P, self._p = s, P, p
+        rejected.update(core.kernel_rejections(s))
+        notes = notes + core.rejection_notes(rejected)
+        if s[core.S_INIT] == 0.0:
+            notes.append("never aligned: no usable GPS fix after the alignment time")
+        extra = core.estimate_extra(out)
+        extra.update(P_diag=pd, gps_t=gps[:, 0].copy(), gps_nis=nis, gps_P=gP, gps_k=gk)
+        return Estimate(self.name, t, out["q"], runtime, extra=extra,
+                        info={"notes": notes, "counts": core.counters(s), "rejected": rejected})

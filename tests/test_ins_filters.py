@@ -1,0 +1,252 @@
+"""INS/GPS filters (ins-ekf, ins-mpo): accuracy on the simulated car and flight, GPS
+outage and recovery, streaming == batch, NEES/NIS consistency, bad GPS input."""
+
+import copy
+
+import functools
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from mponav.errors import MissingStreamError
+from mponav.estimators import ins_core as core
+from mponav.estimators.ekf import EkfAhrs
+from mponav.estimators.ins_ekf import InsEkf
+from mponav.estimators.ins_mpo import InsMpo
+from mponav.evaluation.metrics import attitude_metrics
+from mponav.evaluation.nav_metrics import errors_at, nav_metrics, recovery_time
+from mponav.log import GpsStream
+from mponav.models.ins import nav_error
+from mponav.sim import simulate
+
+
+def _gps_sigma(log):
+    return log.meta["gps_model"]["horizontal_sigma_m"]
+
+
+@pytest.fixture(scope="module")
+def car():
+    log = simulate("car", seed=0, duration_s=300.0)
+    return log, {c.name: c().run(log) for c in (InsEkf, InsMpo, EkfAhrs)}
+
+
+@pytest.fixture(scope="module")
+def flight():
+    log = simulate("flight", seed=0, duration_s=300.0)
+    return log, {c.name: c().run(log) for c in (InsEkf, InsMpo, EkfAhrs)}
+
+
+def _mae(est, ref):
+    m = attitude_metrics(est, ref)
+    return np.array([m[a]["mae_deg"] for a in ("roll", "pitch", "yaw")])
+
+
+@pytest.mark.parametrize("case", ["car", "flight"])
+def test_ins_ekf_beats_gps_noise_and_the_ahrs(case, request):
+    log, ests = request.getfixturevalue(case)
+    nav = nav_metrics(ests["ins-ekf"], log.reference)
+    assert nav["horizontal_m"]["rmse"] < _gps_sigma(log)
+    assert nav["vertical_m"]["rmse"] < log.meta["gps_model"]["vertical_sigma_m"]
+    assert nav["velocity_m_s"]["rmse"] < 0.3
+    assert (_mae(ests["ins-ekf"], log.reference) <= _mae(ests["ekf"], log.reference)).all()
+
+
+@pytest.mark.parametrize("case", ["car", "flight"])
+def test_ins_mpo_position_below_gps_noise(case, request):
+    log, ests = request.getfixturevalue(case)
+    est = ests["ins-mpo"]
+    assert nav_metrics(est, log.reference)["horizontal_m"]["rmse"] < _gps_sigma(log)
+    assert est.info["gain_recomputations"] >= 1
+    assert "P_diag" not in est.extra  # no covariance in the observer
+
+
+@pytest.mark.parametrize("cls", [InsEkf, InsMpo])
+def test_outage_coast_and_recovery(cls):
+    log = simulate("car", seed=0, duration_s=220.0, gps_outages=((150.0, 180.0),))
+    est = cls().run(log)
+    end = errors_at(est, log.reference, [180.0])[0]
+    assert end["horizontal_m"] < 50.0
+    assert end["horizontal_m"] > 1.0  # it did coast
+    assert recovery_time(est, log.reference, 180.0, threshold_m=2 * _gps_sigma(log)) <= 10.0
+
+
+def _streaming(filt, log, p_used):
+    arrays, _ = core.stream_arrays(log)
+    t, gyr, acc, mag, mag_hi, gps, gps_hi = arrays
+    filt.params = p_used
+    if isinstance(filt, InsMpo):
+        filt.reset(gps_dt_s=1.0, has_mag=True)
+    else:
+        filt.reset()
+    out = np.empty((len(t), 10))
+    for k in range(len(t)):
+        m_lo, g_lo = (mag_hi[k - 1], gps_hi[k - 1]) if k else (0, 0)
+        out[k] = filt.step(t[k], gyr[k], acc[k], mag[m_lo : mag_hi[k]], gps[g_lo : gps_hi[k]])
+    return out
+
+
+@pytest.mark.parametrize("cls", [InsEkf, InsMpo])
+def test_streaming_equals_batch(cls):
+    log = simulate("car", seed=3, duration_s=40.0)
+    f = cls()
+    est = f.run(log)
+    out = _streaming(cls(), log, f.params_used)
+    nav = np.column_stack([est.extra["lat"], est.extra["lon"], est.extra["alt"], est.extra["v_n"], est.q_wxyz])
+    ok = np.isfinite(nav[:, 0])
+    assert ok.sum() > 3000
+    np.testing.assert_array_equal(np.isfinite(out[:, 0]), ok)
+    np.testing.assert_allclose(out[ok], nav[ok], rtol=1e-12, atol=1e-12)
+
+
+@functools.lru_cache(maxsize=None)  # the four statistics of one set of runs share them
+def _consistency(seeds, duration):
+    """Position NIS of every GPS update, and position/velocity/attitude NEES every 10 s."""
+    nis, nees = [], {"position": [], "velocity": [], "attitude": []}
+    for seed in seeds:
+        log = simulate("car", seed=seed, duration_s=duration)
+        est = InsEkf().run(log)
+        x = est.extra
+        nis.append(x["gps_nis"][np.isfinite(x["gps_nis"][:, 0]), 0])
+        r = log.reference
+        for g in range(20, len(x["gps_t"]), 10):
+            k = x["gps_k"][g]
+            ref = np.concatenate([[r.lat[k], r.lon[k], r.alt[k]], r.v_n[k], r.q_wxyz[k]])
+            mine = np.concatenate([[x["lat"][k], x["lon"][k], x["alt"][k]], x["v_n"][k], est.q_wxyz[k]])
+            e = nav_error(ref, mine)
+            P = x["gps_P"][g]
+            for name, sl in (("position", slice(0, 3)), ("velocity", slice(3, 6)),
+                             ("attitude", slice(6, 9))):
+                nees[name].append(e[sl] @ np.linalg.solve(P[sl, sl], e[sl]))
+    return np.concatenate(nis), {k: np.array(v) for k, v in nees.items()}
+
+
+def _chi2_mean_bounds(n, dof, p=0.999):
+    """Two-sided bounds of the mean of n independent χ²(dof) values."""
+    return chi2.ppf((1 - p) / 2, n * dof) / n, chi2.ppf((1 + p) / 2, n * dof) / n
+
+
+def _check_consistency(seeds, duration, which):
+    """The standard (Bar-Shalom) χ² tests of the mean, 99.9 % two-sided, strict bounds."""
+    nis, nees = _consistency(seeds, duration)
+    if which == "nis":
+        lo, hi = _chi2_mean_bounds(len(nis), 3)
+        assert lo <= nis.mean() <= hi, (nis.mean(), lo, hi)
+        return
+    lo, hi = _chi2_mean_bounds(len(nees[which]), 3)
+    assert lo <= nees[which].mean() <= hi, (which, nees[which].mean(), lo, hi)
+
+
+@pytest.mark.parametrize("which", ["nis", "position", "velocity", "attitude"])
+def test_nees_nis_consistency_few_seeds(which):
+    _check_consistency(seeds=(10, 11, 12), duration=90.0, which=which)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("which", ["nis", "position", "velocity"])
+def test_nees_nis_consistency_many_seeds(which):
+    _check_consistency(seeds=tuple(range(20, 32)), duration=200.0, which=which)
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason=(
+    "known finding: over 12 seeds x 200 s the attitude NEES mean is 5.3 against an upper "
+    "bound of 3.58: the filter is optimistic on tilt by about 1.4x per axis (4.2 with the "
+    "simulator's scale-factor and misalignment errors off); strict, so a fix shows"))
+def test_attitude_nees_consistency_many_seeds():
+    _check_consistency(seeds=tuple(range(20, 32)), duration=200.0, which="attitude")
+
+
+def _bad_gps_log():
+    log = simulate("car", seed=5, duration_s=80.0)
+    g = log.gps
+    t, lat, lon, alt, v = g.t.copy(), g.lat.copy(), g.lon.copy(), g.alt.copy(), g.v_n.copy()
+    sats = np.full(len(t), 9.0)
+    lat[30] = np.nan  # NaN fix
+    sats[40] = 0  # no satellites
+    lat[50] += 2000.0 / 6.37e6  # a 2 km jump north
+    t[60] = t[59]  # a repeated timestamp (out of order)
+    extra_t = np.array([200.0, 201.0])  # after the IMU ends: no overlap
+    bad = copy.copy(log)
+    bad.gps = GpsStream(np.r_[t, extra_t], np.r_[lat, lat[-1], lat[-1]], np.r_[lon, lon[-1], lon[-1]],
+                        np.r_[alt, alt[-1], alt[-1]], np.vstack([v, v[-2:]]),
+                        {"satellites": np.r_[sats, 9, 9]})
+    return log, bad
+
+
+@pytest.mark.parametrize("cls", [InsEkf, InsMpo])
+def test_bad_gps_rejected_and_counted(cls):
+    log, bad = _bad_gps_log()
+    est = cls().run(bad)
+    rej = est.info["rejected"]
+    assert rej["nan_fix"] == 1 and rej["no_satellites"] == 1
+    assert rej["out_of_order"] == 1 and rej["no_imu_overlap"] == 2
+    assert rej["position_gate"] == 1 and rej["gate_resets"] == 0
+    assert any("no_satellites" in n for n in est.info["notes"])
+    clean = cls().run(log)
+    e_bad = errors_at(est, log.reference, [50.5])[0]["horizontal_m"]
+    e_clean = errors_at(clean, log.reference, [50.5])[0]["horizontal_m"]
+    assert e_bad < e_clean + 1.0  # the jump did not pull the state
+
+
+def test_no_gps_raises_and_no_overlap_never_aligns():
+    log = simulate("car", seed=1, duration_s=20.0)
+    no = copy.copy(log)
+    no.gps = None
+    with pytest.raises(MissingStreamError):
+        InsEkf().run(no)
+    late = copy.copy(log)
+    g = log.gps
+    late.gps = GpsStream(g.t + 100.0, g.lat, g.lon, g.alt, g.v_n)
+    est = InsEkf().run(late)
+    assert est.info["rejected"]["no_imu_overlap"] == len(g)
+    assert np.isnan(est.extra["lat"]).all()
+    assert any("never aligned" in n for n in est.info["notes"])
+
+
+@pytest.mark.parametrize("cls", [InsEkf, InsMpo])
+def test_heading_from_gps_course_without_magnetometer(cls):
+    log = simulate("car", seed=2, duration_s=150.0)
+    nomag = copy.copy(log)
+    nomag.mag = None
+    est = cls().run(nomag)
+    assert est.info["counts"]["yaw_resets_from_course"] == 1
+    assert nav_metrics(est, log.reference, skip_s=60.0)["horizontal_m"]["rmse"] < _gps_sigma(log)
+    m = attitude_metrics(est, log.reference, skip_s=60.0)
+    assert m["yaw"]["mae_deg"] < 3.0
+
+
+def test_cli_run_writes_position_columns_and_compare_reports_them(tmp_path):
+    from mponav.cli.main import main
+    from mponav.io import write_native
+
+    log = simulate("car", seed=4, duration_s=30.0)
+    write_native(log, tmp_path / "log")
+    out = tmp_path / "ins.csv"
+    assert main(["-q", "run", str(tmp_path / "log"), "-m", "ins-ekf", "-o", str(out)]) == 0
+    header = out.read_text().splitlines()[0]
+    assert header == "t,roll,pitch,yaw,qw,qx,qy,qz,lat,lon,alt,vn,ve,vd"
+    data = np.loadtxt(out, delimiter=",", skiprows=1)
+    ok = np.isfinite(data[:, 8])
+    np.testing.assert_allclose(data[ok, 8], np.degrees(log.reference.lat[ok]), atol=1e-4)
+    rep = tmp_path / "r.json"
+    assert main(["-q", "compare", str(tmp_path / "log"), "-m", "ekf,ins-ekf", "--json", str(rep),
+                 "--plot", str(tmp_path / "plots")]) == 0
+    import json
+
+    nav = json.loads(rep.read_text())["navigation"]
+    assert set(nav) == {"ins-ekf"} and nav["ins-ekf"]["horizontal_m"]["rmse"] < 2.5
+    assert (tmp_path / "plots" / "trajectory.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize("cls", [InsEkf, InsMpo])
+def test_moving_start_aligns_on_the_course_and_gps_acceleration(cls):
+    """Start while pulling away at 1.9 m/s² (no still alignment): heading from the GPS
+    course, levelling with the GPS acceleration removed (else the pitch is off by ~11°)."""
+    log = simulate("car", seed=6, duration_s=100.0).slice_time(14.0, 100.0)
+    est = cls().run(log)
+    assert est.info["counts"]["yaw_resets_from_course"] == 1
+    k = int(np.flatnonzero(np.isfinite(est.q_wxyz[:, 0]))[0])
+    err0 = np.degrees(np.abs(est.euler()[k] - log.reference.euler()[k]))
+    assert err0[1] < 2.0 and err0[2] < 5.0  # pitch, yaw at alignment
+    assert nav_metrics(est, log.reference)["horizontal_m"]["rmse"] < _gps_sigma(log)
