@@ -2,7 +2,6 @@
 outage and recovery, streaming == batch, NEES/NIS consistency, bad GPS input."""
 
 import copy
-
 import functools
 
 import numpy as np
@@ -99,7 +98,7 @@ def test_streaming_equals_batch(cls):
     np.testing.assert_allclose(out[ok], nav[ok], rtol=1e-12, atol=1e-12)
 
 
-@functools.lru_cache(maxsize=None)  # the four statistics of one set of runs share them
+@functools.cache  # the four statistics of one set of runs share them
 def _consistency(seeds, duration):
     """Position NIS of every GPS update, and position/velocity/attitude NEES every 10 s."""
     nis, nees = [], {"position": [], "velocity": [], "attitude": []}

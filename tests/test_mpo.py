@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from test_ekf import stream
 
 from mponav.estimators import make_estimator
 from mponav.estimators.ekf import EkfAhrs
@@ -20,7 +21,6 @@ from mponav.estimators.mpo import (
     nav_gain,
 )
 from mponav.rotation import C_nb_from_euler, euler_from_q_wxyz, wrap_pi
-from test_ekf import stream
 
 F_N = np.array([0.0, 0.0, -9.80665])
 M_N = np.array([22.0, 1.5, 41.0])  # a field with a 62° dip, µT

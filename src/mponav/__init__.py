@@ -31,7 +31,7 @@ Accelerometer
 """
 
 from mponav._version import __version__
-from mponav.errors import MponavError, LogFormatError, MissingStreamError, ConfigError
+from mponav.errors import ConfigError, LogFormatError, MissingStreamError, MponavError
 
 __all__ = [
     "__version__",

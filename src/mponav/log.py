@@ -162,7 +162,7 @@ class SensorLog:
     def streams(self) -> list[str]:
         return [s for s in ("imu", "mag", "gps", "reference") if getattr(self, s) is not None]
 
-    def slice_time(self, t0: float, t1: float) -> "SensorLog":
+    def slice_time(self, t0: float, t1: float) -> SensorLog:
         """The part of every stream with t0 <= t < t1."""
         import copy
 

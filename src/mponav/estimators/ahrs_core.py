@@ -19,15 +19,14 @@ from numba import njit
 
 from mponav.errors import ConfigError
 from mponav.models.ahrs import (
+    course_innovation,
     dcm_from_quat,
-    inject_error,
     gravity_measurement,
     initial_attitude,
+    inject_error,
     mag_heading_innovation,
-    course_innovation,
     propagate_attitude,
     rotate_yaw,
-    wrap,
 )
 
 # ---- state slots -------------------------------------------------------------------------
@@ -206,7 +205,7 @@ class AhrsParams:
         if self.acc_update_every < 1:
             raise ConfigError(f"acc_update_every must be >= 1, got {self.acc_update_every}")
 
-    def replace(self, **kw) -> "AhrsParams":
+    def replace(self, **kw) -> AhrsParams:
         unknown = set(kw) - {f.name for f in fields(self)}
         if unknown:
             raise ConfigError(f"unknown parameter(s): {', '.join(sorted(unknown))}")

@@ -170,7 +170,7 @@ class EkfAhrs:
         self.reset()
 
     @classmethod
-    def from_options(cls, **kw) -> "EkfAhrs":
+    def from_options(cls, **kw) -> EkfAhrs:
         return cls(AhrsParams().replace(**kw))
 
     def reset(self) -> None:

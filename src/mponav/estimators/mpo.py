@@ -141,13 +141,13 @@ class MpoParams:
             raise ConfigError(f"margin_tol must be in (0, 1), got {self.margin_tol!r}")
 
     @classmethod
-    def from_options(cls, **kw) -> "MpoParams":
+    def from_options(cls, **kw) -> MpoParams:
         own = {f.name for f in fields(cls)} - {"ahrs"}
         mine = {k: v for k, v in kw.items() if k in own}
         rest = {k: v for k, v in kw.items() if k not in own}
         return cls(ahrs=AhrsParams().replace(**rest), **mine)
 
-    def replace(self, **kw) -> "MpoParams":
+    def replace(self, **kw) -> MpoParams:
         base = {f.name: getattr(self, f.name) for f in fields(self)}
         ahrs_kw = {k: v for k, v in kw.items() if k not in base}
         own = {k: v for k, v in kw.items() if k in base}
@@ -393,7 +393,7 @@ class MpoAhrs:
         self.reset()
 
     @classmethod
-    def from_options(cls, **kw) -> "MpoAhrs":
+    def from_options(cls, **kw) -> MpoAhrs:
         return cls(MpoParams.from_options(**kw))
 
     def reset(self, *, imu_dt_s: float = 0.01, mag_dt_s: float | None = 0.02,
@@ -471,7 +471,7 @@ class MpoAhrs:
         arrays = core.stream_arrays(log)
         t = arrays[0]
         n = len(t)
-        med = lambda x, d: float(np.median(np.diff(x))) if x is not None and len(x) > 1 else d  # noqa: E731
+        med = lambda x, d: float(np.median(np.diff(x))) if x is not None and len(x) > 1 else d
         self.reset(
             imu_dt_s=med(t, 0.01),
             mag_dt_s=med(log.mag.t, 0.02) if log.mag is not None and len(log.mag) else None,
@@ -521,7 +521,7 @@ class MpoPaperAhrs(MpoAhrs):
         super().__init__(params if params is not None else MpoParams(**self.FIXED))
 
     @classmethod
-    def from_options(cls, **kw) -> "MpoPaperAhrs":
+    def from_options(cls, **kw) -> MpoPaperAhrs:
         return cls(MpoParams.from_options(**{**cls.FIXED, **kw}))
 
 
@@ -533,7 +533,7 @@ def mpo_reference_run(log, params: MpoParams | None = None) -> np.ndarray:
     ahrs, _, log = prepare_run(est.params.ahrs, log, None)
     est.params = est.params.replace(ahrs=ahrs)
     t, gyr, acc, mag, mag_hi, gps, gps_hi = core.stream_arrays(log)
-    med = lambda x, d: float(np.median(np.diff(x))) if x is not None and len(x) > 1 else d  # noqa: E731
+    med = lambda x, d: float(np.median(np.diff(x))) if x is not None and len(x) > 1 else d
     est.reset(imu_dt_s=med(t, 0.01),
               mag_dt_s=med(log.mag.t, 0.02) if log.mag is not None and len(log.mag) else None,
               gps_dt_s=med(log.gps.t if log.gps is not None else None, 1.0))

@@ -28,9 +28,8 @@ heading): the DJI autopilot's own estimate, not ground truth.
 
 from __future__ import annotations
 
-import math
-
 import csv
+import math
 import re
 from pathlib import Path
 

@@ -57,7 +57,7 @@ def looks_broad(path) -> bool:
                 names = set(f.keys())
         else:
             return False
-    except Exception:  # noqa: BLE001 - an unreadable file is not claimed; the reader reports why
+    except Exception:
         return False
     return {"imu_gyr", "imu_acc", "opt_quat"} <= names
 
@@ -88,7 +88,7 @@ def _load_fields(path: Path) -> dict:
         import scipy.io
 
         return scipy.io.loadmat(str(path))
-    except Exception as e:  # noqa: BLE001 - scipy raises ValueError, OSError, IndexError, MatReadError...
+    except Exception as e:
         raise LogFormatError(path, f"cannot read MATLAB file ({type(e).__name__}: {e}); truncated or not a .mat?") from None
 
 

@@ -200,7 +200,7 @@ def read_ulog(path, *, gps_rate_hz: float | None = 1.0) -> SensorLog:
         from pyulog import ULog
 
         u = ULog(str(path), _TOPICS)
-    except Exception as e:  # noqa: BLE001 - pyulog raises assorted errors on damaged files
+    except Exception as e:
         raise LogFormatError(path, f"cannot parse ULog ({type(e).__name__}: {e})") from None
     topics = {}
     for d in sorted(u.data_list, key=lambda d: d.multi_id):

@@ -136,7 +136,7 @@ def _check_psd(Q: np.ndarray, n: int, name: str, definite: bool) -> np.ndarray:
 
 def _check_horizon(horizon) -> float:
     if isinstance(horizon, bool) or not isinstance(horizon, (Real, np.floating, np.integer)):
-        raise ValueError(f"horizon: must be a finite number > 0, got {horizon!r}")  # noqa: TRY004
+        raise ValueError(f"horizon: must be a finite number > 0, got {horizon!r}")
     h = float(horizon)
     if not (np.isfinite(h) and h > 0.0):
         raise ValueError(f"horizon: must be a finite number > 0, got {horizon!r}")
@@ -145,7 +145,7 @@ def _check_horizon(horizon) -> float:
 
 def _check_alpha(alpha) -> float:
     if isinstance(alpha, bool) or not isinstance(alpha, (Real, np.floating, np.integer)):
-        raise ValueError(f"alpha: must be a finite number >= 0 [1/s], got {alpha!r}")  # noqa: TRY004
+        raise ValueError(f"alpha: must be a finite number >= 0 [1/s], got {alpha!r}")
     a = float(alpha)
     if not (np.isfinite(a) and a >= 0.0):
         raise ValueError(f"alpha: must be a finite number >= 0 [1/s], got {alpha!r}")

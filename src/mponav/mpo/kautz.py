@@ -201,7 +201,7 @@ def _build_from_terms(terms: np.ndarray) -> OrthonormalBasis:
 
 def _check_n_terms(n_terms, name: str = "n_terms") -> int:
     if isinstance(n_terms, (bool, np.bool_)) or not isinstance(n_terms, (int, np.integer)):
-        raise ValueError(f"{name}: must be an integer >= 1, got {n_terms!r}")  # noqa: TRY004
+        raise ValueError(f"{name}: must be an integer >= 1, got {n_terms!r}")
     if n_terms < 1:
         raise ValueError(f"{name}: must be an integer >= 1, got {n_terms!r}")
     return int(n_terms)
