@@ -249,3 +249,36 @@ def test_moving_start_aligns_on_the_course_and_gps_acceleration(cls):
     err0 = np.degrees(np.abs(est.euler()[k] - log.reference.euler()[k]))
     assert err0[1] < 2.0 and err0[2] < 5.0  # pitch, yaw at alignment
     assert nav_metrics(est, log.reference)["horizontal_m"]["rmse"] < _gps_sigma(log)
+
+
+def test_mpo_margin_design_and_schedule():
+    """The prescribed degree of stability on δp, δv opens the position gain; on all 15
+    states above 1/τ_bias it is undetectable (the documented limit); the schedule decays
+    and restarts after a GPS gap."""
+    import math
+
+    from mponav.estimators import ins_mpo as m
+
+    p = m.InsMpoParams()
+    args = (math.radians(45.0), 100.0, np.array([10.0, 0.0, 0.0]), np.array([0.0, 1.0, -9.8]))
+    L0, _ = m.design_gain(p, *args, dt_gps=1.0, margin=0.0)
+    L1, info = m.design_gain(p, *args, dt_gps=1.0, margin=0.1)
+    assert (np.diag(L1[0:3, 0:3]) > 1.5 * np.diag(L0[0:3, 0:3])).all()
+    assert info["alpha"] > 0.1  # the weighting follows the shifted model
+    with pytest.raises(ValueError, match="detectable"):
+        m.design_gain(p.replace(margin_blocks="pvegb"), *args, dt_gps=1.0, margin=0.1)
+    gs, mp = np.zeros(m.GS_SIZE), np.zeros(m.MP_SIZE)
+    gs[m.G_MARGIN_AMP], gs[m.G_T0], gs[m.G_MARGIN_TAU] = 0.1, 5.0, 30.0
+    assert m.margin_at.py_func(gs, mp, 5.0) == 0.1
+    assert m.margin_at.py_func(gs, mp, 35.0) == pytest.approx(0.1 / math.e, rel=1e-12)
+    assert m.margin_at.py_func(gs, mp, 5.0 + 30.0 * math.log(0.1 / 0.9e-3)) == 0.0
+
+
+def test_mpo_reacquire_restarts_the_margin():
+    log = simulate("car", seed=0, duration_s=200.0, gps_outages=((150.0, 180.0),))
+    on = InsMpo().run(log)
+    off = InsMpo(InsMpo().params.replace(reacquire_margin=0.0)).run(log)
+    assert on.info["gain_recomputations"] > off.info["gain_recomputations"]
+    e_on = nav_metrics(on, log.reference, skip_s=181.0)["horizontal_m"]["rmse"]
+    e_off = nav_metrics(off, log.reference, skip_s=181.0)["horizontal_m"]["rmse"]
+    assert e_on < e_off

@@ -29,10 +29,34 @@ Gain schedule (documented, counted in ``info["gain_recomputations"]``).  The gai
 designed at the first GPS epoch after alignment and re-designed at a GPS epoch when, since
 the last design, the mean specific force over the last GPS interval has turned by more
 than ``recompute_angle_rad`` or changed norm by more than ``recompute_norm_tol``, the speed
-changed by more than ``recompute_speed_m_s``, the set of channels changed (GPS velocity
-present or not, heading source or not), or the start-up factor of the design noise
-(``startup_q_amplitude``) or of the re-acquisition schedule after a GPS gap
-(``reacquire_*``) moved by more than ``startup_tol``.
+changed by more than ``recompute_speed_m_s``, the mean body rate by ``recompute_rate_rad_s``,
+the set of channels changed (GPS velocity present or not, heading source or not), or one
+of the two start-up schedules moved by ``margin_tol`` (relative).
+
+Start-up and re-acquisition (a steady gain has no memory of the initial uncertainty):
+
+* prescribed degree of stability σ(t) = ``stability_margin`` + σ₀ e^{−(t−t₀)/τ} on the
+  position and velocity blocks (design on ``F̃ + σ D``, D = I on δp, δv; the data weighting
+  follows as max Re λ + ``alpha_margin``): σ₀ = ``startup_margin`` (0.1 /s, τ 30 s) from
+  the alignment, restarted with σ₀ = ``reacquire_margin`` (0.1 /s, τ 30 s) when a GPS
+  position is accepted after a gap of more than ``reacquire_after_s`` (an outage): the
+  steady position gain (~0.04 /s) would take half a minute to remove the outage drift.
+  A margin on all 15 states, as in the AHRS ``mpo``, is impossible here: at a frozen
+  ``f_n`` the rotation about ``f_n`` (mostly heading) and the horizontal accelerometer-bias
+  / tilt combinations are unobservable and decay only at −1/τ_bias = −0.01 /s, so
+  ``F̃ + σI`` with σ > 0.01 is not detectable (no Riccati solution).
+* design heading noise ×(1 + a e^{−(t−t₀)/τ}) (``startup_q_amplitude``): a frozen
+  linearisation sees no heading information in the GPS velocity (only a *change* of the
+  acceleration direction carries it, which the EKF accumulates in its covariance), so a
+  start with a magnetometer heading 15-20° off keeps it for minutes unless the design
+  believes the heading uncertain while the vehicle first accelerates.
+
+What limits the heading: the EKF's heading comes from the GPS velocity through the
+changes of the acceleration direction (turns, accelerating out of a straight line), and its
+covariance keeps that information through straight legs; every MPO design is for one
+frozen ``f_n`` and has (apart from a steady turn, ``rotating_frame``) no heading
+information from the GPS, so its heading rests on the uncalibrated magnetometer through the
+small steady gain (~0.007 /s) and drifts in straight legs.
 
 Gating without a covariance.  A GPS position is rejected when
 ``‖ν‖²_S > gate_pos_chi2`` with ``S = R + (σ_p + ½ a τ²)² I``, τ the time since the last
@@ -78,14 +102,15 @@ G_HEAD_USED = 15
 G_N_RECOMPUTE = 16
 G_NEED = 17
 G_T0 = 18  # start of the running start-up (or re-acquisition) schedule
-G_QF_USED = 19  # design noise factor of the current gain
-G_QF_AMP = 20  # amplitude (factor − 1 at t0) of the running schedule
+G_MARGIN_USED = 19  # degree of stability σ the current gain was designed for, 1/s
+G_MARGIN_AMP = 20  # σ₀ of the running schedule, 1/s
 G_WN_SUM = 22  # 3, ∫ ω_nb_n dt since the last GPS epoch
 G_WN_MEAN = 25  # 3
 G_WN_USED = 28  # 3
-G_VF_T0 = 31  # start of the re-acquisition schedule (GPS back after a gap)
-G_VF_AMP = 32
-G_VF_USED = 33
+G_MARGIN_TAU = 31  # τ of the running schedule, s
+G_QF_AMP = 32  # heading-noise factor − 1 of the start-up design at its start
+G_QF_T0 = 33
+G_QF_USED = 34
 GS_SIZE = 36
 
 # schedule parameter slots
@@ -98,16 +123,21 @@ M_GATE_POS = 5
 M_GATE_VEL = 6
 M_GATE_HEAD = 7
 M_DRIFT = 8
-M_QF_TAU = 9
-M_QF_TOL = 10
+M_MARGIN_TAU = 9
+M_MARGIN_TOL = 10
 M_REACQ_S = 11
-M_REACQ_AMP = 12
-M_QF_AMP0 = 13
+M_REACQ_MARGIN = 12
+M_MARGIN0 = 13
 M_RATE = 14
-M_VF_TAU = 15
-MP_SIZE = 16
-#: below this the start-up part of the factor is dropped (the steady design is used)
+M_REACQ_TAU = 15
+M_QF_AMP0 = 18
+M_MARGIN_SS = 16
+M_QF_TAU = 17
+MP_SIZE = 19
+#: below this the start-up heading-noise factor is dropped
 QF_NEGLIGIBLE = 0.05
+#: below this (1/s) the schedule's margin is dropped: the gain is the steady design
+MARGIN_FLOOR = 1e-3
 
 
 @dataclass(frozen=True)
@@ -131,31 +161,49 @@ class InsMpoParams:
     gate_vel_allowance_m_s: float = 1.0
     gate_heading_allowance_rad: float = math.radians(5.0)
     gate_drift_m_s2: float = 0.05
-    #: start-up schedule of the design noise: the heading (ε_D) process noise of the
-    #: *design* Q is multiplied by ``1 + a e^{−(t − t0)/τ}`` (a this value, τ
-    #: ``startup_tau_s``).  A steady-state gain has no memory of the initial uncertainty:
-    #: its heading gain from GPS velocity is made for a heading known to ~2°, while a cold
-    #: start takes the heading from an uncalibrated magnetometer (20° off in the simulated
-    #: flight), so the steady gain absorbs the take-off's velocity innovations in tilt and
-    #: accelerometer bias instead.  A wide heading design that narrows to the steady one
-    #: fixes that (0 switches it off).  Inflating tilt and gyro-bias noise too was tried
-    #: and made the flight unstable.  The amplitude is scaled by (σ_yaw0 / P0_yaw_rad)²
-    #: (capped at 1), σ_yaw0 the initial heading std: a start that is already moving takes
-    #: its heading from the GPS course (3°) and needs no wide start (a wide heading gain
-    #: with the levelling errors of a moving start turned the comma2k19 heading by 100°).
-    #: Re-designed when the factor moved by ``startup_tol``.
-    startup_q_amplitude: float = 1000.0
+    #: prescribed degree of stability σ, 1/s, of the steady design (0: the paper's gain):
+    #: the gain is designed for ``F̃ + σI`` with data weighting ``alpha + σ``, so every
+    #: eigenvalue of ``F̃ − L̃H̃`` lies left of ``−σ``
+    stability_margin: float = 0.0
+    #: start-up schedule ``σ(t) = σ_ss + σ₀ e^{−(t − t₀)/τ}``, σ₀ this value (1/s), τ
+    #: ``startup_tau_s``.  A steady gain has no memory of the initial uncertainty (heading
+    #: from an uncalibrated magnetometer, gyro bias unknown by 0.3°/s), so from a cold start
+    #: it converges on the slow time constants of the steady problem; a decaying margin
+    #: converges fast first and ends on the steady gain (as the AHRS ``mpo``).  0: off
+    startup_margin: float = 0.1
     startup_tau_s: float = 30.0
-    startup_tol: float = 0.5
+    #: start-up heading noise: the heading (ε_D) process noise of the *design* Q is
+    #: multiplied by ``1 + a e^{−(t − t0)/τ}`` (a this value × (σ_yaw0 / P0_yaw_rad)²,
+    #: capped at 1; τ ``startup_q_tau_s``): a frozen-linearisation design cannot see the
+    #: heading information of a *change* of acceleration (see the module docstring), so
+    #: a cold start with a magnetometer heading 15° off needs a design that still
+    #: believes the heading uncertain when the vehicle first accelerates.  0: off
+    startup_q_amplitude: float = 1000.0
+    startup_q_tau_s: float = 30.0
+    #: re-design when σ(t) moved by this fraction of the σ the gain was designed for
+    margin_tol: float = 0.25
     #: re-acquisition: when a GPS position is accepted after a gap longer than
-    #: ``reacquire_after_s`` (an outage), the design gets a position process noise
-    #: ``a e^{−(t − t_back)/τ} σ_p²/Δt`` (a = ``reacquire_q_amplitude``, τ =
-    #: ``reacquire_tau_s``, σ_p the GPS position std): with GPS velocity the steady
-    #: position gain is ~0.04 /s and would take half a minute to remove the drift of the
-    #: outage, which the EKF removes at once because its covariance grew meanwhile
+    #: ``reacquire_after_s`` (an outage), the schedule restarts with σ₀ =
+    #: ``reacquire_margin`` and τ = ``reacquire_tau_s`` (if that is more than the running
+    #: one): the steady position gain with GPS velocity is ~0.04 /s and would take half a
+    #: minute to remove the drift of the outage, which the EKF removes at once because its
+    #: covariance grew meanwhile
     reacquire_after_s: float = 10.0
-    reacquire_q_amplitude: float = 1.0
-    reacquire_tau_s: float = 5.0
+    reacquire_margin: float = 0.1
+    reacquire_tau_s: float = 30.0
+    #: True: design in the frame turning with the body's yaw rate (position, velocity and
+    #: attitude errors get ``−[ω×]``, f and the body-fixed biases are constant there), where
+    #: a steady turn is time-invariant and its heading observability enters the design.
+    #: Measured (seed 0): car yaw 2.8° → 2.3°, flight 2.7° → 3.2°, so off by default;
+    #: False: NED with only the biases turning (``+[ω_nb_n×]``)
+    rotating_frame: bool = False
+    #: error blocks the margin shifts (p position, v velocity, e attitude, g gyro bias,
+    #: b accelerometer bias).  Only "pv" by default: at a frozen f_n the horizontal
+    #: accelerometer-bias/tilt and heading directions are unobservable (decaying at −1/τ_bias
+    #: = −0.01 /s only), so a margin above 0.01 on all states has no stabilising solution;
+    #: a margin on attitude forces the heading onto the uncalibrated magnetometer (flight
+    #: yaw 26° with "pveg"), on the gyro bias it costs the heading too (car outage 98 m)
+    margin_blocks: str = "pv"
 
     def __post_init__(self):
         if not (math.isfinite(self.horizon_s) and self.horizon_s > 0):
@@ -166,6 +214,11 @@ class InsMpoParams:
             v = getattr(self, f.name)
             if isinstance(v, float) and not (math.isfinite(v) and v >= 0):
                 raise ConfigError(f"{f.name} must be finite and >= 0, got {v!r}")
+        for name in ("startup_tau_s", "reacquire_tau_s", "startup_q_tau_s"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if not 0 < self.margin_tol < 1:
+            raise ConfigError(f"margin_tol must be in (0, 1), got {self.margin_tol!r}")
 
     @classmethod
     def from_options(cls, **kw) -> InsMpoParams:
@@ -184,22 +237,31 @@ class InsMpoParams:
 
 
 def design_gain(params: InsMpoParams, lat: float, alt: float, v_n, f_n, *, dt_gps: float,
-                vel_on: bool = True, head_on: bool = True, q_factor: float = 1.0,
-                omega_nb_n=(0.0, 0.0, 0.0), v_factor: float = 1.0):
+                vel_on: bool = True, head_on: bool = True, margin: float = 0.0,
+                omega_nb_n=(0.0, 0.0, 0.0), q_factor: float = 1.0):
     """The NED-bias gain ``L̃`` (15 × 7) and the observer_gain info for the linearisation
-    at ``(lat, alt, v_n, f_n)``; ``q_factor`` multiplies the attitude and gyro-bias process
-    noise of the design (the start-up schedule); ``omega_nb_n`` (rad/s) is the body rate
-    resolved in NED, at which NED-resolved biases rotate; ``v_factor`` multiplies the
-    position process noise (the re-acquisition schedule, see the module docstring)."""
+    at ``(lat, alt, v_n, f_n)``; ``margin`` σ (1/s) is the prescribed degree of stability
+    (design on ``F̃ + σI``); ``omega_nb_n`` (rad/s) is the body rate resolved in NED."""
     from mponav.mpo import observer_gain
 
     a = params.ins
     F = model.error_jacobian(lat, alt, np.asarray(v_n, float), np.eye(3), np.asarray(f_n, float),
                              a.bias_tau_s, a.bias_tau_s)
-    # x̃_b = C δb: d/dt (C δb) = [ω_nb_n×] C δb + C δb' (a body-fixed bias turns in NED)
     W = skew3(np.asarray(omega_nb_n, float))
-    F[9:12, 9:12] += W
-    F[12:15, 12:15] += W
+    if params.rotating_frame:
+        # only the turn about the vertical: it leaves gravity and the vertical channel alone
+        W = skew3(np.array([0.0, 0.0, float(omega_nb_n[2])]))
+        # x_r = Rᵀ x with R' = [ω×] R: f and the body-fixed biases are constant, the
+        # position, velocity and attitude errors turn the other way
+        for i in range(3):
+            F[3 * i : 3 * i + 3, 3 * i : 3 * i + 3] -= W
+    else:
+        # x̃_b = C δb: d/dt (C δb) = [ω_nb_n×] C δb + C δb' (a body-fixed bias turns in NED)
+        F[9:12, 9:12] += W
+        F[12:15, 12:15] += W
+    for blk, i in zip("pvegb", range(0, 15, 3)):
+        if blk in params.margin_blocks:
+            F[i : i + 3, i : i + 3] += margin * np.eye(3)
     H = np.zeros((N_CH, 15))
     rows = [0, 1, 2] + ([3, 4, 5] if vel_on else []) + [6]
     for i in range(6):
@@ -207,11 +269,7 @@ def design_gain(params: InsMpoParams, lat: float, alt: float, v_n, f_n, *, dt_gp
     H[6, 8] = 1.0
     Q = model.process_noise_density(a.gyro_arw_rad_sqrt_s, a.acc_vrw_m_s_sqrt_s,
                                     a.gyro_bias_rw_rad_s_sqrt_s, a.acc_bias_rw_m_s2_sqrt_s)
-    Q[8, 8] *= q_factor  # the heading: the state a cold start knows least (magnetometer)
-    # re-acquisition: position noise (σ_p²/Δt) × (factor − 1): the design's position is
-    # then as uncertain as one GPS fix per interval, so the position gain opens up
-    for i, sig in enumerate((a.gps_pos_sigma_h_m, a.gps_pos_sigma_h_m, a.gps_pos_sigma_v_m)):
-        Q[i, i] += (v_factor - 1.0) * sig * sig / dt_gps
+    Q[8, 8] *= q_factor
     r = np.array([a.gps_pos_sigma_h_m**2, a.gps_pos_sigma_h_m**2, a.gps_pos_sigma_v_m**2]
                  + [a.gps_vel_sigma_m_s**2] * 2 + [a.gps_vel_sigma_v_m_s**2]) * dt_gps
     r = np.append(r, a.mag_heading_sigma_rad**2 * a.mag_interval_s if head_on else PSEUDO_HEADING_R)
@@ -271,16 +329,16 @@ def mpo_needs_gain(s, gs, mp):
 
 
 @njit(cache=True)
-def q_factor_at(gs, mp, t):
-    """The design noise factor of the start-up schedule at time ``t``."""
-    x = gs[G_QF_AMP] * math.exp(-(t - gs[G_T0]) / mp[M_QF_TAU])
-    return 1.0 if x < QF_NEGLIGIBLE else 1.0 + x
+def margin_at(gs, mp, t):
+    """The prescribed degree of stability σ(t) (1/s) of the running schedule."""
+    x = gs[G_MARGIN_AMP] * math.exp(-(t - gs[G_T0]) / gs[G_MARGIN_TAU])
+    return mp[M_MARGIN_SS] + (0.0 if x < MARGIN_FLOOR else x)
 
 
 @njit(cache=True)
-def v_factor_at(gs, mp, t):
-    """The design velocity-noise factor of the re-acquisition schedule at ``t``."""
-    x = gs[G_VF_AMP] * math.exp(-(t - gs[G_VF_T0]) / mp[M_VF_TAU])
+def q_factor_at(gs, mp, t):
+    """The design heading-noise factor of the start-up schedule at ``t``."""
+    x = gs[G_QF_AMP] * math.exp(-(t - gs[G_QF_T0]) / mp[M_QF_TAU])
     return 1.0 if x < QF_NEGLIGIBLE else 1.0 + x
 
 
@@ -298,12 +356,12 @@ def _schedule(s, gs, mp, vel_on):
     if gs[G_VALID] == 0.0 or gs[G_VEL_ON] != gs[G_VEL_USED]:
         gs[G_NEED] = 1.0
         return
-    qf = q_factor_at(gs, mp, s[core.S_T])
-    if abs(qf / gs[G_QF_USED] - 1.0) > mp[M_QF_TOL] or (qf == 1.0 and gs[G_QF_USED] != 1.0):
+    used = gs[G_MARGIN_USED]
+    if abs(margin_at(gs, mp, s[core.S_T]) - used) > mp[M_MARGIN_TOL] * max(used, MARGIN_FLOOR):
         gs[G_NEED] = 1.0
         return
-    vf = v_factor_at(gs, mp, s[core.S_T])
-    if abs(vf / gs[G_VF_USED] - 1.0) > mp[M_QF_TOL] or (vf == 1.0 and gs[G_VF_USED] != 1.0):
+    qf = q_factor_at(gs, mp, s[core.S_T])
+    if abs(qf / gs[G_QF_USED] - 1.0) > mp[M_MARGIN_TOL] or (qf == 1.0 and gs[G_QF_USED] != 1.0):
         gs[G_NEED] = 1.0
         return
     a, b = gs[G_FN_MEAN : G_FN_MEAN + 3], gs[G_FN_USED : G_FN_USED + 3]
@@ -333,10 +391,12 @@ def mpo_gps(s, gs, Lt, p, mp, t, row):
                                           lever, t - row[0])
     allow = mp[M_GATE_POS] + 0.5 * mp[M_DRIFT] * tau * tau
     if _gate(nu, core.pos_noise(p), allow) <= p[core.P_GATE_POS] and gs[G_VALID] > 0.0:
-        if tau > mp[M_REACQ_S] and mp[M_REACQ_AMP] > 0.0:  # back after a gap
-            gs[G_VF_T0] = t
-            gs[G_VF_AMP] = mp[M_REACQ_AMP]
-            gs[G_NEED] = 1.0  # the wide gain from the next epoch on (this one is applied)
+        if tau > mp[M_REACQ_S] and mp[M_REACQ_MARGIN] > margin_at(gs, mp, t) - mp[M_MARGIN_SS]:
+            # back after a gap: restart the schedule (from the next epoch on)
+            gs[G_T0] = t
+            gs[G_MARGIN_AMP] = mp[M_REACQ_MARGIN]
+            gs[G_MARGIN_TAU] = mp[M_REACQ_TAU]
+            gs[G_NEED] = 1.0
         _apply(s, Lt, 0, 3, nu, mp[M_DT_GPS], freeze)
         s[core.S_N_POS] += 1.0
         s[core.S_N_REJ_RUN] = 0.0
@@ -368,6 +428,9 @@ def ins_mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps):
             gs[G_T0] = t
             # the start-up width follows the initial heading uncertainty (a course-aligned
             # moving start knows the heading to a few degrees, a magnetometer to ~20°)
+            gs[G_MARGIN_AMP] = mp[M_MARGIN0]
+            gs[G_MARGIN_TAU] = mp[M_MARGIN_TAU]
+            gs[G_QF_T0] = t
             gs[G_QF_AMP] = mp[M_QF_AMP0] * min(1.0, (sig_yaw / p[core.P_P0_YAW]) ** 2)
             gs[G_FN_MEAN : G_FN_MEAN + 3] = s[core.S_FN : core.S_FN + 3]
             gs[G_FN_MEAN + 2] = -9.8
@@ -433,6 +496,7 @@ class InsMpo:
         self.state = core.new_state()
         self.gain_state = np.zeros(GS_SIZE)
         self.gain_state[G_HEAD_ON] = 1.0 if (has_mag and self.params.ins.use_mag) else 0.0
+        self.gain_state[G_MARGIN_TAU] = 1.0
         self.Lt = np.zeros((15, N_CH))
         self._p = self.params.ins.to_array()
         pr = self.params
@@ -441,11 +505,12 @@ class InsMpo:
         mp[M_DT_GPS], mp[M_DT_MAG] = gps_dt_s, pr.ins.mag_interval_s
         mp[M_GATE_POS], mp[M_GATE_VEL] = pr.gate_pos_allowance_m, pr.gate_vel_allowance_m_s
         mp[M_GATE_HEAD], mp[M_DRIFT] = pr.gate_heading_allowance_rad, pr.gate_drift_m_s2
-        mp[M_QF_TAU], mp[M_QF_TOL] = pr.startup_tau_s, pr.startup_tol
-        mp[M_REACQ_S], mp[M_REACQ_AMP] = pr.reacquire_after_s, pr.reacquire_q_amplitude
-        mp[M_QF_AMP0] = pr.startup_q_amplitude
+        mp[M_MARGIN_TAU], mp[M_MARGIN_TOL] = pr.startup_tau_s, pr.margin_tol
+        mp[M_REACQ_S], mp[M_REACQ_MARGIN] = pr.reacquire_after_s, pr.reacquire_margin
+        mp[M_MARGIN0], mp[M_MARGIN_SS] = pr.startup_margin, pr.stability_margin
         mp[M_RATE] = pr.recompute_rate_rad_s
-        mp[M_VF_TAU] = pr.reacquire_tau_s
+        mp[M_REACQ_TAU] = pr.reacquire_tau_s
+        mp[M_QF_AMP0], mp[M_QF_TAU] = pr.startup_q_amplitude, pr.startup_q_tau_s
         self._mp = mp
         self.gain_seconds = 0.0
         self.cond_max = 0.0
@@ -456,14 +521,14 @@ class InsMpo:
         nav = s[core.S_NAV : core.S_NAV + 10]
         t0 = time.perf_counter()
         head_on = gs[G_HEAD_ON] > 0
+        sigma = margin_at(gs, self._mp, s[core.S_T])
         qf = q_factor_at(gs, self._mp, s[core.S_T])
-        vf = v_factor_at(gs, self._mp, s[core.S_T])
         self.Lt, info = design_gain(params, nav[0], nav[2], nav[3:6], gs[G_FN_MEAN : G_FN_MEAN + 3],
                                     dt_gps=self._mp[M_DT_GPS], vel_on=gs[G_VEL_ON] > 0, head_on=head_on,
-                                    q_factor=qf, omega_nb_n=gs[G_WN_MEAN : G_WN_MEAN + 3].copy(),
-                                    v_factor=vf)
+                                    margin=sigma, omega_nb_n=gs[G_WN_MEAN : G_WN_MEAN + 3].copy(),
+                                    q_factor=qf)
+        gs[G_MARGIN_USED] = sigma
         gs[G_QF_USED] = qf
-        gs[G_VF_USED] = vf
         gs[G_WN_USED : G_WN_USED + 3] = gs[G_WN_MEAN : G_WN_MEAN + 3]
         self.gain_seconds += time.perf_counter() - t0
         self.cond_max = max(self.cond_max, float(info.get("cond_Omega", 0.0)))
