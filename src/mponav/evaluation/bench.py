@@ -134,7 +134,9 @@ FLIGHT_PARAMS: dict[str, dict] = {
 #:   true heading here, see the peers), so the heading comes from the GPS course and the
 #:   gyro, as the dataset's README says: EKF yaw MAE 2.52° → 1.05°, MPO 2.06° → 0.97°.
 _CAR_AHRS = {"acc_lowpass_s": 2.0, "use_mag": False}
-CAR_PARAMS: dict[str, dict] = {"ekf": dict(_CAR_AHRS), "mpo": dict(_CAR_AHRS)}
+CAR_PARAMS: dict[str, dict] = {"ekf": dict(_CAR_AHRS), "mpo": dict(_CAR_AHRS),
+                               # the INS filters: the same reason for leaving out the magnetometer
+                               "ins-ekf": {"use_mag": False}, "ins-mpo": {"use_mag": False}}
 
 PROFILES = {"broad": BROAD_PARAMS, "flight": FLIGHT_PARAMS, "car": CAR_PARAMS}
 for _profile in PROFILES.values():  # the paper's fixed-design MPO runs on the MPO's noise model
