@@ -96,6 +96,35 @@ def test_streaming_equals_batch(cls):
     assert ok.sum() > 3000
     np.testing.assert_array_equal(np.isfinite(out[:, 0]), ok)
     np.testing.assert_allclose(out[ok], nav[ok], rtol=1e-12, atol=1e-12)
+    assert est.info["counts"]["course_updates"] > 10  # the course channel is exercised
+
+
+@pytest.mark.parametrize("case", ["car", "flight"])
+def test_ins_mpo_heading_at_least_the_ahrs(case, request):
+    """With the GPS course channel the MPO's heading is no worse than the AHRS EKF's."""
+    log, ests = request.getfixturevalue(case)
+    assert _mae(ests["ins-mpo"], log.reference)[2] <= _mae(ests["ekf"], log.reference)[2]
+
+
+@pytest.mark.parametrize("cls", [InsEkf, InsMpo])
+def test_course_aid_improves_the_heading(cls, car):
+    """The course heading channel against the same filter without it, on the simulated car
+    (velocity along the body x axis); the first course replaces the magnetometer heading."""
+    log, ests = car
+    on = ests[cls.name]
+    off = cls.from_options(course_aid=False).run(log)
+    assert on.info["counts"]["course_updates"] > 200 and off.info["counts"]["course_updates"] == 0
+    assert on.info["counts"]["yaw_resets_from_course"] == 1  # realigned from the magnetometer
+    assert off.info["counts"]["yaw_resets_from_course"] == 0
+    yaw_on, yaw_off = _mae(on, log.reference)[2], _mae(off, log.reference)[2]
+    assert yaw_on < 0.8 * yaw_off, (yaw_on, yaw_off)
+
+
+def test_course_aid_off_for_the_quadrotor_profile():
+    from mponav.evaluation.bench import FLIGHT_PARAMS
+
+    for name in ("ins-ekf", "ins-mpo"):
+        assert FLIGHT_PARAMS[name] == {"course_aid": False}
 
 
 @functools.cache  # the four statistics of one set of runs share them
@@ -282,3 +311,24 @@ def test_mpo_reacquire_restarts_the_margin():
     e_on = nav_metrics(on, log.reference, skip_s=181.0)["horizontal_m"]["rmse"]
     e_off = nav_metrics(off, log.reference, skip_s=181.0)["horizontal_m"]["rmse"]
     assert e_on < e_off
+
+
+def test_mpo_course_channel_in_the_design():
+    """The course column is designed only with ``course_on``, corrects mainly the heading,
+    and (σ 1° against the magnetometer's 20°) far more strongly than the magnetic one."""
+    import math
+
+    from mponav.estimators import ins_mpo as m
+
+    p = m.InsMpoParams()
+    args = (math.radians(45.0), 100.0, np.array([10.0, 0.0, 0.0]), np.array([0.0, 0.0, -9.8]))
+    off, _ = m.design_gain(p, *args, dt_gps=1.0)
+    on, _ = m.design_gain(p, *args, dt_gps=1.0, course_on=True)
+    assert not off[:, m.CH_COURSE].any()
+    k = on[:, m.CH_COURSE]
+    assert k[8] > 0 and abs(k[8]) == np.abs(k[6:9]).max()
+    assert k[8] > 10.0 * on[8, m.CH_HEAD]
+    # the heading gain of the course is what the R_c = σ² Δt design asks: a slower course
+    # (larger nominal interval) gets a smaller gain per unit time
+    slow, _ = m.design_gain(p, *args, dt_gps=1.0, course_on=True, dt_course=4.0)
+    assert slow[8, m.CH_COURSE] < k[8]

@@ -134,3 +134,30 @@ def test_nav_frame_bias_transform_removes_the_attitude():
     np.testing.assert_allclose(Ft, F_I, atol=1e-14)
     Q = m.process_noise_density(1e-3, 2e-3, 3e-5, 4e-4)
     np.testing.assert_allclose(T @ Q @ T.T, Q, atol=1e-20)
+
+
+@pytest.mark.parametrize("seed", [7, 8, 9])
+def test_course_heading_jacobian_and_variance(seed):
+    """ν = course − heading of the body x axis; H (on ε only, with the tilt coupling of a
+    pitched x axis) by finite differences; r = σ_c² + σ_v²/|v_h|²; skipped when slow."""
+    from mponav.rotation import euler_from_C_nb, wrap_pi
+
+    rng = np.random.default_rng(seed)
+    nav, bg, ba = _random_state(rng)
+    v_g = np.array([rng.normal(0, 10), rng.normal(0, 10), rng.normal(0, 1)])
+    sc, sv = np.radians(1.5), 0.2
+    ok, nu, H, r = m.course_heading_innovation(nav, v_g, 1.0, sc, sv)
+    assert ok
+    C = C_nb_from_q_wxyz(nav[6:10])
+    psi_x = np.arctan2(C[1, 0], C[0, 0])  # heading of the x axis (= yaw of the z-y-x Euler)
+    assert psi_x == pytest.approx(euler_from_C_nb(C)[2], abs=1e-12)
+    assert nu == pytest.approx(wrap_pi(np.arctan2(v_g[1], v_g[0]) - psi_x), abs=1e-12)
+    assert r == pytest.approx(sc**2 + sv**2 / (v_g[0] ** 2 + v_g[1] ** 2), rel=1e-12)
+    Hfd = _fd_H(lambda x, b=None: m.course_heading_innovation(x, v_g, 1.0, sc, sv)[1], nav, bg, ba)
+    np.testing.assert_allclose(H, Hfd, atol=1e-6)
+    assert H[0, 8] == 1.0 and np.count_nonzero(H[0, :6]) == 0 and np.count_nonzero(H[0, 9:]) == 0
+    assert np.count_nonzero(H[0, 6:8]) == 2  # a pitched x axis couples the tilt errors
+    speed = float(np.hypot(v_g[0], v_g[1]))
+    ok, nu, H, r = m.course_heading_innovation(nav, v_g, speed * 1.001, sc, sv)
+    assert not ok and nu == 0.0 and not H.any()
+    assert not m.course_heading_innovation(nav, np.zeros(3), 0.0, sc, sv)[0]  # no course at rest

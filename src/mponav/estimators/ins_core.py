@@ -12,7 +12,8 @@ Order of operations at IMU sample k (time t_k)
        [t_{k−1}, t_k)), bias-corrected; 2. the GPS fixes with t_{k−1} < t ≤ t_k: position
        then velocity, each χ²-gated (the estimate is moved back by the fix's lag behind
        t_k); 3. the magnetometer samples of that interval (at most one heading update per
-       ``mag_interval_s``).
+       ``mag_interval_s``).  The GPS course heading (``course_aid``) comes after the
+       velocity of each fix.
 Initial alignment
     Accelerometer and gyro averaged over the first ``align_s`` seconds (the vehicle is
     assumed still; a note says so), roll and pitch from the mean specific force, heading
@@ -24,6 +25,18 @@ Initial alignment
     difference of the last two GPS velocities) removed from the mean specific force.  Position and
     velocity come from the first accepted GPS fix after the averaging time.  Before that the
     outputs are NaN.
+GPS course heading (``course_aid``, on by default)
+    For vehicles whose velocity is along the body x axis (cars, fixed-wing aircraft
+    without much crab; turn it OFF for multirotors, helicopters, boats in a current): at
+    each GPS fix with a horizontal speed of at least ``course_min_speed_m_s`` (and at most
+    one per ``course_interval_s``), the course ``atan2(v_E, v_N)`` is a measurement of
+    the heading of the body x axis (:func:`mponav.models.ins.course_heading_innovation`,
+    variance ``course_sigma_rad² + σ_v²/|v_h|²``), χ²-gated with ``gate_heading_chi2``.
+    It needs a heading first (magnetometer, or the one-time yaw reset of
+    ``use_course``).  The first course after a magnetometer-only heading replaces it
+    (:func:`course_realign`, when ``course_sigma_rad < mag_heading_sigma_rad``).  After ``gate_reset_after`` consecutive gated courses the yaw is
+    reset to the course (counted in ``yaw_resets_from_course``): a heading that far off
+    (a magnetometer tens of degrees wrong) is not to be filtered but replaced.
 Bad GPS input (screened before the run, counted in ``info["rejected"]``)
     ``nan_fix`` (non-finite time, latitude, longitude or altitude), ``no_satellites``
     (``gps.extra["satellites"]`` or ``"sats"`` is 0), ``out_of_order`` (a time not after
@@ -53,7 +66,7 @@ from mponav.models.ahrs import (
     rotate_yaw,
     wrap,
 )
-from mponav.models.ins import ned_difference
+from mponav.models.ins import course_heading_innovation, ned_difference
 
 # ---- state slots -------------------------------------------------------------------------
 S_NAV = 0  # 10: lat, lon, alt, v_n, q_wxyz
@@ -90,7 +103,12 @@ S_N_GATE_RESET = 60
 S_N_YAW_RESET = 61
 S_FIX_PREV = 62  # 7, the fix before S_FIX (GPS acceleration for a moving alignment)
 S_HAVE_FIX_PREV = 69
-STATE_SIZE = 72
+S_T_COURSE = 72  # time of the last course update
+S_N_COURSE = 73
+S_N_COURSE_GATED = 74
+S_N_COURSE_REJ_RUN = 75  # consecutive gated courses
+S_COURSE_SEEN = 76  # the heading has met the GPS course (reset or update)
+STATE_SIZE = 77
 
 COUNTERS = {
     "position_updates": S_N_POS,
@@ -99,6 +117,8 @@ COUNTERS = {
     "heading_gated": S_N_MAG_GATED,
     "mag_rejected_disturbed": S_N_MAG_DIST,
     "yaw_resets_from_course": S_N_YAW_RESET,
+    "course_updates": S_N_COURSE,
+    "course_gated": S_N_COURSE_GATED,
 }
 KERNEL_REJECTIONS = {"position_gate": S_N_POS_GATED, "velocity_gate": S_N_VEL_GATED,
                      "gate_resets": S_N_GATE_RESET}
@@ -135,7 +155,9 @@ P_MAG_REF_NORM = 29
 P_MAG_LEARN_N = 30
 P_SIG_COURSE = 31
 P_SIG_VEL_V = 32
-PARAM_SIZE = 33
+P_COURSE_AID = 33
+P_COURSE_INTERVAL = 34
+PARAM_SIZE = 35
 
 
 @dataclass(frozen=True)
@@ -181,10 +203,24 @@ class InsParams:
     #: magnetic declination, rad; NaN = resolved from the log (position and date → WMM)
     declination_rad: float = float("nan")
     use_mag: bool = True
-    #: heading from the GPS course when there is no magnetometer
+    #: without a magnetometer: the yaw is reset once to the GPS course when the vehicle
+    #: first moves faster than ``course_min_speed_m_s`` (also a moving start's heading)
     use_course: bool = True
+    #: GPS course as a heading measurement at every fix while moving (see the module
+    #: docstring): for vehicles whose velocity is along the body x axis (cars, fixed-wing
+    #: aircraft without much crab); set False for multirotors
+    course_aid: bool = True
     course_min_speed_m_s: float = 5.0
-    course_sigma_rad: float = math.radians(3.0)
+    #: std of the course as a heading of the body x axis, rad: sideslip and crab (the GPS
+    #: velocity noise across the track is added as σ_v/|v_h|); also the yaw std after a
+    #: reset to the course.  1°, as the AHRS filters: a car's sideslip in normal driving.
+    #: Raise it for more sideslip or crab (a fixed-wing in wind: several degrees).
+    #: Measured on the simulator (no sideslip, seed 0, 300 s), yaw MAE at 1°/2°/3°:
+    #: car ins-ekf 0.20/0.25/0.32°, ins-mpo 0.48/0.79/1.03°; flight ins-ekf 0.90/0.95/1.03°,
+    #: ins-mpo 1.25/1.43/1.49° (without the course 0.57, 2.85, 1.84, 2.67°)
+    course_sigma_rad: float = math.radians(1.0)
+    #: minimum interval between course updates, s (GPS rate: every 1 Hz fix)
+    course_interval_s: float = 1.0
     #: initial alignment (levelling) time, s: the vehicle must be still during it
     align_s: float = 1.0
     #: GPS antenna position in body axes (FRD) relative to the IMU, m.  Default zero: the
@@ -264,6 +300,8 @@ class InsParams:
         p[P_MAG_LEARN_N] = self.mag_learn_samples
         p[P_SIG_COURSE] = self.course_sigma_rad
         p[P_SIG_VEL_V] = self.gps_vel_sigma_v_m_s
+        p[P_COURSE_AID] = float(self.course_aid)
+        p[P_COURSE_INTERVAL] = self.course_interval_s
         return p
 
 
@@ -273,6 +311,7 @@ def new_state() -> np.ndarray:
     s[S_T] = np.nan
     s[S_T_MAG] = -np.inf
     s[S_T_POS] = -np.inf
+    s[S_T_COURSE] = -np.inf
     return s
 
 
@@ -338,6 +377,7 @@ def align_init(s, p, t):
         sig_yaw = p[P_SIG_COURSE]
         has_mag = True
         s[S_N_YAW_RESET] += 1.0
+        s[S_COURSE_SEEN] = 1.0
     q = quat_from_euler(roll, pitch, yaw)
     s[S_NAV + 6 : S_NAV + 10] = q
     lag = t - fix[0]
@@ -426,6 +466,55 @@ def course_yaw_reset(s, p, v_g):
     s[S_NAV + 6 : S_NAV + 10] = rotate_yaw(s[S_NAV + 6 : S_NAV + 10].copy(), nu)
     s[S_YAW_OK] = 1.0
     s[S_N_YAW_RESET] += 1.0
+    s[S_COURSE_SEEN] = 1.0
+    return True
+
+
+@njit(cache=True)
+def course_measurement(s, p, t, v_g):
+    """The GPS course heading of a fix, if it is to be used now: ``(ok, ν, H (1×15), r)``
+    (not ok without ``course_aid``, before a heading exists, below the minimum speed or
+    within 0.9 ``course_interval_s`` of the last update; ``t`` the fix time)."""
+    if (p[P_COURSE_AID] == 0.0 or s[S_YAW_OK] == 0.0
+            or t - s[S_T_COURSE] < 0.9 * p[P_COURSE_INTERVAL]):  # GPS time jitter
+        return False, 0.0, np.zeros((1, 15)), 0.0
+    return course_heading_innovation(s[S_NAV : S_NAV + 10], v_g, p[P_COURSE_MIN_SPEED],
+                                     p[P_SIG_COURSE], p[P_SIG_VEL])
+
+
+@njit(cache=True)
+def course_realign(s, p, t, nu):
+    """The first course after a heading from the magnetometer alone replaces that heading
+    (a jump, as the AHRS ``course_realign``) when the course is the better source
+    (``course_sigma_rad < mag_heading_sigma_rad``): an uncalibrated magnetometer starts
+    the heading 10-20° off, which a filter would take tens of seconds to remove.  True if
+    it did (the caller resets its heading uncertainty)."""
+    if s[S_COURSE_SEEN] > 0.0 or not p[P_SIG_COURSE] < p[P_SIG_MAG]:
+        return False
+    s[S_NAV + 6 : S_NAV + 10] = rotate_yaw(s[S_NAV + 6 : S_NAV + 10].copy(), nu)
+    s[S_N_YAW_RESET] += 1.0
+    s[S_COURSE_SEEN] = 1.0
+    s[S_T_COURSE] = t
+    return True
+
+
+@njit(cache=True)
+def course_done(s, p, t, accepted, nu):
+    """Count a course measurement; after ``gate_reset_after`` consecutive rejections reset
+    the yaw by ``nu`` (returns True then: the caller resets its heading uncertainty)."""
+    s[S_T_COURSE] = t
+    s[S_COURSE_SEEN] = 1.0
+    if accepted:
+        s[S_N_COURSE] += 1.0
+        s[S_N_COURSE_REJ_RUN] = 0.0
+        return False
+    s[S_N_COURSE_GATED] += 1.0
+    s[S_N_COURSE_REJ_RUN] += 1.0
+    if s[S_N_COURSE_REJ_RUN] < p[P_GATE_RESET]:
+        return False
+    s[S_NAV + 6 : S_NAV + 10] = rotate_yaw(s[S_NAV + 6 : S_NAV + 10].copy(), nu)
+    s[S_N_YAW_RESET] += 1.0
+    s[S_N_COURSE_REJ_RUN] = 0.0
     return True
 
 

@@ -10,6 +10,8 @@ current estimate and the step's specific force); updates in Joseph form with a l
 exceeds the gate is not used, and counted).  While the heading is still unknown (no
 magnetometer, vehicle not yet moving) the yaw row of every gain is zeroed, so that GPS
 velocity does not drag an arbitrary yaw through a linearisation that does not hold.
+The GPS course heading (``course_aid``, :mod:`mponav.estimators.ins_core`) is a scalar
+update after the velocity of each fix while moving.
 
 ``Estimate.extra``: ``lat``, ``lon`` (rad), ``alt`` (m), ``v_n`` (m/s), ``gyro_bias_b``,
 ``acc_bias_b``, ``P_diag`` (N, 15) per IMU sample; ``gps_t``, ``gps_nis`` (G, 2: position,
@@ -118,14 +120,22 @@ def _reinit_pos_vel(P, p, vel_ok):
 
 
 @njit(cache=True)
+def _reset_yaw_cov(P, p, v_g):
+    """After a yaw reset to the GPS course: the heading error is the course's (sideslip
+    plus the GPS velocity noise across the track), uncorrelated."""
+    P[8, :] = 0.0
+    P[:, 8] = 0.0
+    P[8, 8] = p[core.P_SIG_COURSE] ** 2 + p[core.P_SIG_VEL] ** 2 / (v_g[0] ** 2 + v_g[1] ** 2)
+
+
+@njit(cache=True)
 def ekf_gps(s, P, p, t, row, nis_row, lag):
     freeze = s[core.S_YAW_OK] == 0.0
     v_g = row[4:7]
     vel_ok = np.isfinite(v_g[0]) and np.isfinite(v_g[1]) and np.isfinite(v_g[2])
-    if vel_ok and core.course_yaw_reset(s, p, v_g):
-        P[8, :] = 0.0
-        P[:, 8] = 0.0
-        P[8, 8] = p[core.P_SIG_COURSE] ** 2
+    reset = vel_ok and core.course_yaw_reset(s, p, v_g)
+    if reset:
+        _reset_yaw_cov(P, p, v_g)
         freeze = False
     lever = p[core.P_LEVER : core.P_LEVER + 3]
     nu, H = model.gps_position_innovation(s[core.S_NAV : core.S_NAV + 10], row[1], row[2], row[3],
@@ -151,6 +161,15 @@ def ekf_gps(s, P, p, t, row, nis_row, lag):
             s[core.S_N_VEL] += 1.0
         else:
             s[core.S_N_VEL_GATED] += 1.0
+        if not reset:
+            ok, nu_c, H, r = core.course_measurement(s, p, row[0], v_g)
+            if ok and core.course_realign(s, p, row[0], nu_c):
+                _reset_yaw_cov(P, p, v_g)
+            elif ok:
+                acc, _ = kf_update(s, P, np.array([nu_c]), H, np.array([r]),
+                                   p[core.P_GATE_HEADING], False)
+                if core.course_done(s, p, row[0], acc, nu_c):
+                    _reset_yaw_cov(P, p, v_g)
 
 
 @njit(cache=True)

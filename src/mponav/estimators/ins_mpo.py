@@ -11,16 +11,22 @@ Design model.  With the biases resolved in NED (``x̃ = T δx``,
 velocity, the specific force ``f_n`` and the body rate in NED ``ω_nb_n`` (a body-fixed bias
 turns in NED: ``d/dt (C δb) = [ω_nb_n×] C δb``, which makes ``F̃`` time-invariant in a
 steady turn) but not on the attitude itself, and ``Q`` is isotropic, so
-the gain ``L̃`` (15 × 7: GPS position N/E/D, velocity N/E/D, magnetic heading) designed for
-``(F̃, H̃, Q, R_c)`` holds for any attitude; the body-axis bias corrections are
-``Cᵀ δb̃``.  ``R_c = σ² Δt`` per channel (σ of one measurement, Δt its nominal interval:
-the GPS interval, ``mag_interval_s``).  Without a magnetometer the heading channel keeps a
+the gain ``L̃`` (15 × 8: GPS position N/E/D, velocity N/E/D, magnetic heading, GPS course
+heading) designed for ``(F̃, H̃, Q, R_c)`` holds for any attitude; the body-axis bias
+corrections are ``Cᵀ δb̃``.  ``R_c = σ² Δt`` per channel (σ of one measurement, Δt its
+nominal interval: the GPS interval, ``mag_interval_s``; for the course
+``σ² = course_sigma_rad² + σ_v²/|v_h|²`` at the design speed, at least
+``course_min_speed_m_s``, and Δt the larger of the GPS interval and ``course_interval_s``).
+The course channel (``course_aid``) is in the design once a heading exists and GPS
+velocity is present; it is applied at the fixes with enough speed (below it the channel
+is silent, as the magnetometer's with disturbed samples).  Both heading channels have the
+heading-only row ``ε_D`` in the design (the innovations carry the exact rows).  Without a magnetometer the heading channel keeps a
 negligible weight (``PSEUDO_HEADING_R``; its column is never applied) so that the design
 problem stays detectable.  The lever arm is left out of the design ``H̃`` (it is in the
 innovations).  ``alpha = max Re λ(F̃) + alpha_margin`` (METHOD.md §6: above the largest real
 part, here the unstable vertical channel ≈ √(2g/R) ≈ 1.2e-3 /s).
 
-Correction.  At each measurement of channel group j (GPS position+velocity; heading),
+Correction.  At each measurement of channel group j (GPS position+velocity; magnetic heading; course),
 ``δx̃ = K_j ν_j`` with ``K_j = φ₁(−L_j H_j Δt_j) L_j Δt_j`` (:func:`mponav.mpo.discrete_gain`:
 the correction ODE ``x̂' = L (y − h(x̂))`` integrated over the nominal interval Δt_j with y
 held), injected as in the EKF.
@@ -30,7 +36,8 @@ designed at the first GPS epoch after alignment and re-designed at a GPS epoch w
 the last design, the mean specific force over the last GPS interval has turned by more
 than ``recompute_angle_rad`` or changed norm by more than ``recompute_norm_tol``, the speed
 changed by more than ``recompute_speed_m_s``, the mean body rate by ``recompute_rate_rad_s``,
-the set of channels changed (GPS velocity present or not, heading source or not), or one
+the set of channels changed (GPS velocity present or not, heading source or not, course
+channel or not), or one
 of the two start-up schedules moved by ``margin_tol`` (relative).
 
 Start-up and re-acquisition (a steady gain has no memory of the initial uncertainty):
@@ -49,14 +56,20 @@ Start-up and re-acquisition (a steady gain has no memory of the initial uncertai
   linearisation sees no heading information in the GPS velocity (only a *change* of the
   acceleration direction carries it, which the EKF accumulates in its covariance), so a
   start with a magnetometer heading 15-20° off keeps it for minutes unless the design
-  believes the heading uncertain while the vehicle first accelerates.
+  believes the heading uncertain while the vehicle first accelerates.  Restarted (at the
+  width of a course-aligned start, a·(σ_course/P0_yaw)²) when the yaw is reset to the GPS
+  course with the course channel on.
 
 What limits the heading: the EKF's heading comes from the GPS velocity through the
 changes of the acceleration direction (turns, accelerating out of a straight line), and its
 covariance keeps that information through straight legs; every MPO design is for one
 frozen ``f_n`` and has (apart from a steady turn, ``rotating_frame``) no heading
-information from the GPS, so its heading rests on the uncalibrated magnetometer through the
-small steady gain (~0.007 /s) and drifts in straight legs.
+information from the GPS velocity, so without the course channel its heading rests on the
+uncalibrated magnetometer through the small steady gain (~0.007 /s) and drifts in straight
+legs (simulated car yaw MAE 2.85°, EKF 0.57°).  The GPS course channel (``course_aid``,
+vehicles moving along their body x axis) observes the heading directly while moving:
+car 0.48°, flight 1.25° (of which ~0.95° is the 14 s standstill before the take-off roll,
+on the magnetometer), seed 0.
 
 Gating without a covariance.  A GPS position is rejected when
 ``‖ν‖²_S > gate_pos_chi2`` with ``S = R + (σ_p + ½ a τ²)² I``, τ the time since the last
@@ -86,7 +99,9 @@ from mponav.models.ahrs import dcm_from_quat, skew3
 __all__ = ["PSEUDO_HEADING_R", "InsMpo", "InsMpoParams", "design_gain"]
 
 PSEUDO_HEADING_R = 1e6
-N_CH = 7
+N_CH = 8
+CH_HEAD = 6  #: magnetic heading column of the gain
+CH_COURSE = 7  #: GPS course heading column
 
 # gain-schedule slots
 G_VALID = 0
@@ -111,7 +126,9 @@ G_MARGIN_TAU = 31  # τ of the running schedule, s
 G_QF_AMP = 32  # heading-noise factor − 1 of the start-up design at its start
 G_QF_T0 = 33
 G_QF_USED = 34
-GS_SIZE = 36
+G_COURSE_ON = 36
+G_COURSE_USED = 37
+GS_SIZE = 38
 
 # schedule parameter slots
 M_ANGLE = 0
@@ -133,7 +150,8 @@ M_REACQ_TAU = 15
 M_QF_AMP0 = 18
 M_MARGIN_SS = 16
 M_QF_TAU = 17
-MP_SIZE = 19
+M_DT_COURSE = 19
+MP_SIZE = 20
 #: below this the start-up heading-noise factor is dropped
 QF_NEGLIGIBLE = 0.05
 #: below this (1/s) the schedule's margin is dropped: the gain is the steady design
@@ -238,10 +256,13 @@ class InsMpoParams:
 
 def design_gain(params: InsMpoParams, lat: float, alt: float, v_n, f_n, *, dt_gps: float,
                 vel_on: bool = True, head_on: bool = True, margin: float = 0.0,
-                omega_nb_n=(0.0, 0.0, 0.0), q_factor: float = 1.0):
-    """The NED-bias gain ``L̃`` (15 × 7) and the observer_gain info for the linearisation
+                omega_nb_n=(0.0, 0.0, 0.0), q_factor: float = 1.0, course_on: bool = False,
+                dt_course: float | None = None):
+    """The NED-bias gain ``L̃`` (15 × 8) and the observer_gain info for the linearisation
     at ``(lat, alt, v_n, f_n)``; ``margin`` σ (1/s) is the prescribed degree of stability
-    (design on ``F̃ + σI``); ``omega_nb_n`` (rad/s) is the body rate resolved in NED."""
+    (design on ``F̃ + σI``); ``omega_nb_n`` (rad/s) is the body rate resolved in NED;
+    ``course_on`` adds the GPS course heading channel (nominal interval ``dt_course``,
+    default ``max(dt_gps, course_interval_s)``)."""
     from mponav.mpo import observer_gain
 
     a = params.ins
@@ -263,16 +284,21 @@ def design_gain(params: InsMpoParams, lat: float, alt: float, v_n, f_n, *, dt_gp
         if blk in params.margin_blocks:
             F[i : i + 3, i : i + 3] += margin * np.eye(3)
     H = np.zeros((N_CH, 15))
-    rows = [0, 1, 2] + ([3, 4, 5] if vel_on else []) + [6]
+    rows = [0, 1, 2] + ([3, 4, 5] if vel_on else []) + [CH_HEAD] + ([CH_COURSE] if course_on else [])
     for i in range(6):
         H[i, i] = 1.0
-    H[6, 8] = 1.0
+    H[CH_HEAD, 8] = 1.0
+    H[CH_COURSE, 8] = 1.0
     Q = model.process_noise_density(a.gyro_arw_rad_sqrt_s, a.acc_vrw_m_s_sqrt_s,
                                     a.gyro_bias_rw_rad_s_sqrt_s, a.acc_bias_rw_m_s2_sqrt_s)
     Q[8, 8] *= q_factor
     r = np.array([a.gps_pos_sigma_h_m**2, a.gps_pos_sigma_h_m**2, a.gps_pos_sigma_v_m**2]
                  + [a.gps_vel_sigma_m_s**2] * 2 + [a.gps_vel_sigma_v_m_s**2]) * dt_gps
     r = np.append(r, a.mag_heading_sigma_rad**2 * a.mag_interval_s if head_on else PSEUDO_HEADING_R)
+    if dt_course is None:
+        dt_course = max(dt_gps, a.course_interval_s)
+    v_h2 = max(float(v_n[0]) ** 2 + float(v_n[1]) ** 2, a.course_min_speed_m_s**2, 1e-6)
+    r = np.append(r, (a.course_sigma_rad**2 + a.gps_vel_sigma_m_s**2 / v_h2) * dt_course)
     alpha = max(0.0, float(np.linalg.eigvals(F).real.max())) + params.alpha_margin
     L, info = observer_gain(F, H[rows], Q, np.diag(r[rows]), horizon=params.horizon_s,
                             n_terms=int(params.n_terms), alpha=alpha, return_info=True)
@@ -282,11 +308,16 @@ def design_gain(params: InsMpoParams, lat: float, alt: float, v_n, f_n, *, dt_gp
     # over-corrects when ‖L H‖ Δt is not small, e.g. tilt from velocity in steep turns);
     # stored divided by Δt, the kernel multiplies by Δt again
     Lt = np.zeros((15, N_CH))
-    g = rows[:-1]
-    Lt[:, g] = discrete_gain(L[:, :-1], dt_gps, H[g]) / dt_gps
+    g = [i for i in rows if i < CH_HEAD]
+    Lt[:, g] = discrete_gain(L[:, : len(g)], dt_gps, H[g]) / dt_gps
     if head_on:
         dt_m = a.mag_interval_s
-        Lt[:, 6:7] = discrete_gain(L[:, -1:], dt_m, H[6:7]) / dt_m
+        j = rows.index(CH_HEAD)
+        Lt[:, CH_HEAD : CH_HEAD + 1] = discrete_gain(L[:, j : j + 1], dt_m, H[CH_HEAD : CH_HEAD + 1]) / dt_m
+    if course_on:
+        j = rows.index(CH_COURSE)
+        Lt[:, CH_COURSE : CH_COURSE + 1] = (
+            discrete_gain(L[:, j : j + 1], dt_course, H[CH_COURSE : CH_COURSE + 1]) / dt_course)
     info["alpha"] = alpha
     return Lt, info
 
@@ -353,7 +384,7 @@ def _schedule(s, gs, mp, vel_on):
     gs[G_FN_T] = 0.0
     gs[G_VEL_ON] = 1.0 if vel_on else 0.0
     gs[G_HEAD_ON] = s[core.S_YAW_OK] * gs[G_HEAD_ON]  # unchanged unless set by the caller
-    if gs[G_VALID] == 0.0 or gs[G_VEL_ON] != gs[G_VEL_USED]:
+    if gs[G_VALID] == 0.0 or gs[G_VEL_ON] != gs[G_VEL_USED] or gs[G_COURSE_ON] != gs[G_COURSE_USED]:
         gs[G_NEED] = 1.0
         return
     used = gs[G_MARGIN_USED]
@@ -383,7 +414,8 @@ def mpo_gps(s, gs, Lt, p, mp, t, row):
     freeze = s[core.S_YAW_OK] == 0.0
     v_g = row[4:7]
     vel_ok = np.isfinite(v_g[0]) and np.isfinite(v_g[1]) and np.isfinite(v_g[2])
-    if vel_ok and core.course_yaw_reset(s, p, v_g):
+    reset = vel_ok and core.course_yaw_reset(s, p, v_g)
+    if reset:
         freeze = False
     lever = p[core.P_LEVER : core.P_LEVER + 3]
     tau = t - s[core.S_T_POS]
@@ -415,6 +447,20 @@ def mpo_gps(s, gs, Lt, p, mp, t, row):
             s[core.S_N_VEL] += 1.0
         else:
             s[core.S_N_VEL_GATED] += 1.0
+    if vel_ok and not reset and gs[G_VALID] > 0.0 and gs[G_COURSE_USED] > 0.0:
+        ok, nu_c, _, r = core.course_measurement(s, p, row[0], v_g)
+        if ok and core.course_realign(s, p, row[0], nu_c):
+            reset = True
+        elif ok:
+            acc = nu_c * nu_c / (r + mp[M_GATE_HEAD] ** 2) <= p[core.P_GATE_HEADING]
+            if acc:
+                _apply(s, Lt, CH_COURSE, 1, np.array([nu_c]), mp[M_DT_COURSE], False)
+            reset = core.course_done(s, p, row[0], acc, nu_c)
+    if reset and p[core.P_COURSE_AID] > 0.0:
+        # the heading is now the course's: restart the start-up heading-noise schedule at
+        # the width of a course-aligned start (see ins_mpo_step)
+        gs[G_QF_T0] = t
+        gs[G_QF_AMP] = mp[M_QF_AMP0] * min(1.0, (p[core.P_SIG_COURSE] / p[core.P_P0_YAW]) ** 2)
     return vel_ok
 
 
@@ -446,6 +492,7 @@ def ins_mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps):
     gs[G_FN_T] += dt
     for i in range(gps.shape[0]):
         vel_ok = mpo_gps(s, gs, Lt, p, mp, t, gps[i])
+        gs[G_COURSE_ON] = 1.0 if (p[core.P_COURSE_AID] > 0.0 and s[core.S_YAW_OK] > 0.0 and vel_ok) else 0.0
         _schedule(s, gs, mp, vel_ok)
     if p[core.P_USE_MAG] > 0.0 and s[core.S_YAW_OK] > 0.0 and gs[G_HEAD_USED] > 0.0:
         for i in range(mags.shape[0]):
@@ -453,7 +500,7 @@ def ins_mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps):
                 continue
             nu, _, _ = model.heading_innovation(s[core.S_NAV : core.S_NAV + 10], mags[i], p[core.P_DECL])
             if nu * nu / (p[core.P_SIG_MAG] ** 2 + mp[M_GATE_HEAD] ** 2) <= p[core.P_GATE_HEADING]:
-                _apply(s, Lt, 6, 1, np.array([nu]), mp[M_DT_MAG], False)
+                _apply(s, Lt, CH_HEAD, 1, np.array([nu]), mp[M_DT_MAG], False)
                 s[core.S_N_MAG] += 1.0
             else:
                 s[core.S_N_MAG_GATED] += 1.0
@@ -511,6 +558,7 @@ class InsMpo:
         mp[M_RATE] = pr.recompute_rate_rad_s
         mp[M_REACQ_TAU] = pr.reacquire_tau_s
         mp[M_QF_AMP0], mp[M_QF_TAU] = pr.startup_q_amplitude, pr.startup_q_tau_s
+        mp[M_DT_COURSE] = max(gps_dt_s, pr.ins.course_interval_s)
         self._mp = mp
         self.gain_seconds = 0.0
         self.cond_max = 0.0
@@ -526,7 +574,8 @@ class InsMpo:
         self.Lt, info = design_gain(params, nav[0], nav[2], nav[3:6], gs[G_FN_MEAN : G_FN_MEAN + 3],
                                     dt_gps=self._mp[M_DT_GPS], vel_on=gs[G_VEL_ON] > 0, head_on=head_on,
                                     margin=sigma, omega_nb_n=gs[G_WN_MEAN : G_WN_MEAN + 3].copy(),
-                                    q_factor=qf)
+                                    q_factor=qf, course_on=gs[G_COURSE_ON] > 0,
+                                    dt_course=self._mp[M_DT_COURSE])
         gs[G_MARGIN_USED] = sigma
         gs[G_QF_USED] = qf
         gs[G_WN_USED : G_WN_USED + 3] = gs[G_WN_MEAN : G_WN_MEAN + 3]
@@ -537,6 +586,7 @@ class InsMpo:
         gs[G_SPEED_USED] = float(np.linalg.norm(nav[3:6]))
         gs[G_VEL_USED] = gs[G_VEL_ON]
         gs[G_HEAD_USED] = 1.0 if head_on else 0.0
+        gs[G_COURSE_USED] = gs[G_COURSE_ON]
         gs[G_VALID] = 1.0
         gs[G_NEED] = 0.0
         gs[G_N_RECOMPUTE] += 1.0

@@ -124,6 +124,8 @@ figures are in-sample), mean total RMSE, BROAD protocol:
 FLIGHT_PARAMS: dict[str, dict] = {
     "ekf": {"acc_compensation": "gps-difference", "acc_lowpass_s": 2.0},
     "mpo": {"acc_compensation": "gps-difference", "acc_lowpass_s": 2.0},
+    # a multirotor's velocity is not along its body x axis: no GPS course heading
+    "ins-ekf": {"course_aid": False}, "ins-mpo": {"course_aid": False},
 }
 
 #: comma2k19: the simulated-car defaults plus

@@ -40,7 +40,13 @@ Measurements, each an innovation ``ν ≈ H δx``:
   ``H = [0, I, −[(C (ω × l_b))×] + [ω_in×][(C l_b)×], C [l_b×], 0]`` (the change of ω_in
   with velocity, ~|l|/R, is left out);
 * magnetic heading: :func:`mponav.models.ahrs.mag_heading_innovation` (heading only) with
-  its ε columns placed at 6:9.
+  its ε columns placed at 6:9;
+* GPS course (the velocity is along the body x axis: a car, a fixed-wing aircraft without
+  much crab): ``ν = wrap(atan2(v_E, v_N) − atan2(C₂₁, C₁₁))`` (course minus the heading of
+  the body x axis, :func:`mponav.models.ahrs.course_innovation`) →
+  ``H = [0, 0, [−c_z c_x/h², −c_z c_y/h², 1], 0, 0]`` (``c`` the first column of C,
+  ``h² = c_x² + c_y²``); its variance ``σ_c² + σ_v²/|v_h|²`` (sideslip/crab plus the GPS
+  velocity noise across the track), used only above a minimum horizontal speed.
 """
 
 from __future__ import annotations
@@ -53,6 +59,7 @@ from numba import njit
 from mponav import earth
 from mponav.ins.strapdown import earth_rates_nb, radii_nb
 from mponav.models.ahrs import (
+    course_innovation,
     dcm_from_quat,
     mag_heading_innovation,
     quat_from_rotvec,
@@ -69,6 +76,7 @@ __all__ = [
     "I_VEL",
     "N_ERR",
     "STATE_NAMES",
+    "course_heading_innovation",
     "error_jacobian",
     "gps_position_innovation",
     "gps_velocity_innovation",
@@ -238,6 +246,24 @@ def heading_innovation(nav, mag_b, declination):
     H = np.zeros((1, 15))
     H[0, 6:9] = H6[0, 0:3]
     return nu, H, m_n
+
+
+@njit(cache=True)
+def course_heading_innovation(nav, v_g, min_speed, sigma_course, sigma_vel):
+    """GPS course heading: ``(ok, ν, H (1×15), r)`` from a GPS velocity ``v_g`` (NED m/s).
+
+    ``ok`` is False (ν = 0, H = 0) when the horizontal speed is below ``min_speed`` (m/s)
+    or not finite: the course of a slow or still vehicle is noise.  ``r = σ_c² + σ_v²/|v_h|²``
+    (rad²): ``sigma_course`` covers sideslip/crab, ``sigma_vel`` (m/s, per horizontal axis)
+    the GPS velocity noise across the track."""
+    H = np.zeros((1, 15))
+    sp2 = v_g[0] * v_g[0] + v_g[1] * v_g[1]
+    if not (sp2 >= min_speed * min_speed and sp2 > 0.0):
+        return False, 0.0, H, 0.0
+    C = dcm_from_quat(nav[6:10])
+    nu, H6 = course_innovation(C, math.atan2(v_g[1], v_g[0]))
+    H[0, 6:9] = H6[0, 0:3]
+    return True, nu, H, sigma_course * sigma_course + sigma_vel * sigma_vel / sp2
 
 
 @njit(cache=True)
