@@ -100,10 +100,36 @@ def test_streaming_equals_batch(cls):
 
 
 @pytest.mark.parametrize("case", ["car", "flight"])
-def test_ins_mpo_heading_at_least_the_ahrs(case, request):
-    """With the GPS course channel the MPO's heading is no worse than the AHRS EKF's."""
+def test_ins_mpo_attitude_at_least_the_ahrs(case, request):
+    """Acceptance (issue 6): with the GPS course channel and the gyro-bias alignment the
+    MPO's attitude is no worse than the AHRS EKF's on every angle."""
     log, ests = request.getfixturevalue(case)
-    assert _mae(ests["ins-mpo"], log.reference)[2] <= _mae(ests["ekf"], log.reference)[2]
+    mine, ahrs = _mae(ests["ins-mpo"], log.reference), _mae(ests["ekf"], log.reference)
+    assert (mine <= ahrs).all(), (mine, ahrs)
+
+
+def test_still_start_alignment_takes_the_gyro_bias():
+    """At a still start the initial gyro bias is the mean gyro over the alignment minus the
+    Earth rate in body axes (closed form), and it is close to the simulator's bias."""
+    from mponav.earth import omega_ie_n
+    from mponav.rotation import C_nb_from_q_wxyz
+
+    log = simulate("car", seed=4, duration_s=12.0)
+    f = InsEkf()
+    out = f.run(log)
+    k0 = int(np.flatnonzero(np.isfinite(out.extra["lat"]))[0])  # the first aligned sample
+    n_al = k0 + 1  # samples averaged into the alignment (0 .. k0)
+    C = C_nb_from_q_wxyz(out.q_wxyz[k0])
+    expect = log.imu.gyr_b[:n_al].mean(axis=0) - C.T @ omega_ie_n(out.extra["lat"][k0])
+    b0 = out.extra["gyro_bias_b"][k0]
+    np.testing.assert_allclose(b0, expect, rtol=0, atol=1e-6)
+    # the mean of n samples of white rate noise: σ = ARW / √T per axis (4σ on the norm)
+    truth = np.asarray(log.meta["truth"]["gyro_bias_rps"])[0]
+    sigma = f.params_used.gyro_arw_rad_sqrt_s / np.sqrt(n_al * np.median(np.diff(log.imu.t)))
+    assert np.linalg.norm(b0 - truth) < 4 * np.sqrt(3) * sigma
+    assert np.linalg.norm(b0 - truth) < 0.5 * np.linalg.norm(truth)  # better than no start value
+    off = InsEkf.from_options(align_gyro_bias=False).run(log)
+    np.testing.assert_array_equal(off.extra["gyro_bias_b"][k0], 0.0)  # the old start
 
 
 @pytest.mark.parametrize("cls", [InsEkf, InsMpo])

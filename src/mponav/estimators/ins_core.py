@@ -56,6 +56,7 @@ from dataclasses import asdict, dataclass, fields
 import numpy as np
 from numba import njit
 
+from mponav.earth import OMEGA_IE as _OMEGA_IE
 from mponav.errors import ConfigError, MissingStreamError
 from mponav.ins.strapdown import radii_nb, strapdown_step
 from mponav.models.ahrs import (
@@ -157,7 +158,8 @@ P_SIG_COURSE = 31
 P_SIG_VEL_V = 32
 P_COURSE_AID = 33
 P_COURSE_INTERVAL = 34
-PARAM_SIZE = 35
+P_ALIGN_GYRO = 35
+PARAM_SIZE = 36
 
 
 @dataclass(frozen=True)
@@ -223,6 +225,12 @@ class InsParams:
     course_interval_s: float = 1.0
     #: initial alignment (levelling) time, s: the vehicle must be still during it
     align_s: float = 1.0
+    #: at a still start (GPS slower than ``rest_speed_m_s``), the initial gyro bias is the
+    #: mean gyro over the alignment minus the Earth rate (coarse alignment): the 0.2 °/s
+    #: turn-on bias of this class otherwise tilts a steady-gain observer by degrees before
+    #: its bias estimate converges
+    align_gyro_bias: bool = True
+    rest_speed_m_s: float = 0.5
     #: GPS antenna position in body axes (FRD) relative to the IMU, m.  Default zero: the
     #: antenna is taken to be at the IMU (enter it when known; at 1 m the error is 1 m of
     #: position and up to ω·1 m of velocity in turns)
@@ -302,6 +310,7 @@ class InsParams:
         p[P_SIG_VEL_V] = self.gps_vel_sigma_v_m_s
         p[P_COURSE_AID] = float(self.course_aid)
         p[P_COURSE_INTERVAL] = self.course_interval_s
+        p[P_ALIGN_GYRO] = self.rest_speed_m_s if self.align_gyro_bias else -1.0
         return p
 
 
@@ -396,6 +405,10 @@ def align_init(s, p, t):
     s[S_NAV + 2] = fix[3]
     _shift(s, from_fix)
     s[S_BG : S_BG + 6] = 0.0
+    if p[P_ALIGN_GYRO] >= 0.0 and np.isfinite(fix[4]) and speed < p[P_ALIGN_GYRO]:
+        lat = s[S_NAV]
+        w_ie_n = np.array([_OMEGA_IE * math.cos(lat), 0.0, -_OMEGA_IE * math.sin(lat)])
+        s[S_BG : S_BG + 3] = s[S_AL_GYR : S_AL_GYR + 3] / s[S_AL_N] - C.T @ w_ie_n
     s[S_YAW_OK] = 1.0 if has_mag else 0.0
     s[S_INIT] = 1.0
     s[S_T_POS] = fix[0]

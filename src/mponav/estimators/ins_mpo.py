@@ -205,9 +205,10 @@ class InsMpoParams:
     #: ``reacquire_margin`` and τ = ``reacquire_tau_s`` (if that is more than the running
     #: one): the steady position gain with GPS velocity is ~0.04 /s and would take half a
     #: minute to remove the drift of the outage, which the EKF removes at once because its
-    #: covariance grew meanwhile
+    #: covariance grew meanwhile.  0.3 /s: recovery to 5 m within 3-7 s after a 30 s
+    #: outage on the simulated car (seeds 0-2; 0.1 /s took up to 14 s)
     reacquire_after_s: float = 10.0
-    reacquire_margin: float = 0.1
+    reacquire_margin: float = 0.3
     reacquire_tau_s: float = 30.0
     #: True: design in the frame turning with the body's yaw rate (position, velocity and
     #: attitude errors get ``−[ω×]``, f and the body-fixed biases are constant there), where
