@@ -153,12 +153,22 @@ def test_course_aid_off_for_the_quadrotor_profile():
         assert FLIGHT_PARAMS[name] == {"course_aid": False}
 
 
+def _matched_imu():
+    """The simulator's IMU with only the errors the 15-state model describes (turn-on and
+    Gauss-Markov biases, white noise): no scale-factor and no misalignment errors."""
+    from mponav.sim.sensors import ImuErrorModel
+
+    return ImuErrorModel(gyro_scale_factor_ppm=0.0, gyro_misalignment_deg=0.0,
+                         acc_scale_factor_ppm=0.0, acc_misalignment_deg=0.0)
+
+
 @functools.cache  # the four statistics of one set of runs share them
-def _consistency(seeds, duration):
+def _consistency(seeds, duration, matched=False):
     """Position NIS of every GPS update, and position/velocity/attitude NEES every 10 s."""
     nis, nees = [], {"position": [], "velocity": [], "attitude": []}
     for seed in seeds:
-        log = simulate("car", seed=seed, duration_s=duration)
+        kw = {"imu_errors": _matched_imu()} if matched else {}
+        log = simulate("car", seed=seed, duration_s=duration, **kw)
         est = InsEkf().run(log)
         x = est.extra
         nis.append(x["gps_nis"][np.isfinite(x["gps_nis"][:, 0]), 0])
@@ -180,9 +190,9 @@ def _chi2_mean_bounds(n, dof, p=0.999):
     return chi2.ppf((1 - p) / 2, n * dof) / n, chi2.ppf((1 + p) / 2, n * dof) / n
 
 
-def _check_consistency(seeds, duration, which):
+def _check_consistency(seeds, duration, which, matched=False):
     """The standard (Bar-Shalom) χ² tests of the mean, 99.9 % two-sided, strict bounds."""
-    nis, nees = _consistency(seeds, duration)
+    nis, nees = _consistency(seeds, duration, matched)
     if which == "nis":
         lo, hi = _chi2_mean_bounds(len(nis), 3)
         assert lo <= nis.mean() <= hi, (nis.mean(), lo, hi)
@@ -197,16 +207,28 @@ def test_nees_nis_consistency_few_seeds(which):
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("which", ["nis", "position", "velocity", "attitude"])
+def test_nees_nis_consistency_many_seeds_model_matched(which):
+    """The filter's own consistency: a simulated IMU with exactly the error kinds the
+    15-state model has (measured NEES position / velocity / attitude 3.52 / 3.34 / 2.78
+    against the bounds 2.48-3.58)."""
+    _check_consistency(seeds=tuple(range(20, 32)), duration=200.0, which=which, matched=True)
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("which", ["nis", "position", "velocity"])
 def test_nees_nis_consistency_many_seeds(which):
+    """The default simulator, with 3000 ppm scale-factor and 0.1° misalignment errors that
+    the model does not have: position and velocity stay consistent."""
     _check_consistency(seeds=tuple(range(20, 32)), duration=200.0, which=which)
 
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=(
-    "known finding: over 12 seeds x 200 s the attitude NEES mean is 5.3 against an upper "
-    "bound of 3.58: the filter is optimistic on tilt by about 1.4x per axis (4.2 with the "
-    "simulator's scale-factor and misalignment errors off); strict, so a fix shows"))
+    "known finding: with the simulator's scale-factor (3000 ppm) and misalignment (0.1°) "
+    "errors, which the 15-state model does not have, the attitude NEES mean over 12 seeds x "
+    "200 s is 5.1 against an upper bound of 3.58 (tilt optimistic by ~1.4x per axis); "
+    "without those errors it is 2.8, inside (test above); strict, so a fix shows"))
 def test_attitude_nees_consistency_many_seeds():
     _check_consistency(seeds=tuple(range(20, 32)), duration=200.0, which="attitude")
 
