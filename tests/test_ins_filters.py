@@ -130,6 +130,18 @@ def test_still_start_alignment_takes_the_gyro_bias():
     assert np.linalg.norm(b0 - truth) < 0.5 * np.linalg.norm(truth)  # better than no start value
     off = InsEkf.from_options(align_gyro_bias=False).run(log)
     np.testing.assert_array_equal(off.extra["gyro_bias_b"][k0], 0.0)  # the old start
+    # a start that is not still (a hovering multirotor: the gyro swings by degrees per
+    # second) must not take its gyro mean for a bias
+    import copy
+
+    from mponav.log import ImuStream
+
+    shaky = copy.copy(log)
+    t = log.imu.t
+    wobble = np.radians(4.0) * np.sin(2 * np.pi * 1.7 * t)[:, None] * np.array([1.0, -0.7, 0.3])
+    shaky.imu = ImuStream(t, log.imu.gyr_b + wobble, log.imu.acc_b)
+    out = InsEkf().run(shaky)
+    np.testing.assert_array_equal(out.extra["gyro_bias_b"][k0], 0.0)
 
 
 @pytest.mark.parametrize("cls", [InsEkf, InsMpo])

@@ -109,7 +109,9 @@ S_N_COURSE = 73
 S_N_COURSE_GATED = 74
 S_N_COURSE_REJ_RUN = 75  # consecutive gated courses
 S_COURSE_SEEN = 76  # the heading has met the GPS course (reset or update)
-STATE_SIZE = 77
+S_AL_GYR2 = 77  # Σ‖ω‖² over the alignment (stillness check)
+S_AL_ACC2 = 78  # Σ‖f‖² over the alignment
+STATE_SIZE = 79
 
 COUNTERS = {
     "position_updates": S_N_POS,
@@ -332,6 +334,8 @@ def align_accumulate(s, p, t, gyr, acc, mags, gps):
         s[S_AL_T0] = t
     s[S_AL_ACC : S_AL_ACC + 3] += acc
     s[S_AL_GYR : S_AL_GYR + 3] += gyr
+    s[S_AL_GYR2] += gyr[0] ** 2 + gyr[1] ** 2 + gyr[2] ** 2
+    s[S_AL_ACC2] += acc[0] ** 2 + acc[1] ** 2 + acc[2] ** 2
     s[S_AL_N] += 1.0
     s[S_T] = t
     s[S_GYR : S_GYR + 3] = gyr
@@ -405,7 +409,8 @@ def align_init(s, p, t):
     s[S_NAV + 2] = fix[3]
     _shift(s, from_fix)
     s[S_BG : S_BG + 6] = 0.0
-    if p[P_ALIGN_GYRO] >= 0.0 and np.isfinite(fix[4]) and speed < p[P_ALIGN_GYRO]:
+    if p[P_ALIGN_GYRO] >= 0.0 and np.isfinite(fix[4]) and speed < p[P_ALIGN_GYRO] \
+            and _still(s, p):
         lat = s[S_NAV]
         w_ie_n = np.array([_OMEGA_IE * math.cos(lat), 0.0, -_OMEGA_IE * math.sin(lat)])
         s[S_BG : S_BG + 3] = s[S_AL_GYR : S_AL_GYR + 3] / s[S_AL_N] - C.T @ w_ie_n
@@ -415,6 +420,24 @@ def align_init(s, p, t):
     s[S_MAG_NORM] = p[P_MAG_REF_NORM]
     s[S_MAG_NREF] = 0.0 if math.isnan(p[P_MAG_REF_NORM]) else 1e9
     return sig_yaw, max(sig_v, 0.0)
+
+
+@njit(cache=True)
+def _still(s, p):
+    """The alignment samples look still: their spread (total over the axes) is within a few
+    times white sensor noise (gyro ``ARW/√dt``, 0.05 m/s² floor on the accelerometer).  A
+    hovering multirotor or an idling engine fails it, and its gyro mean is not a bias."""
+    n = s[S_AL_N]
+    if n < 2.0:
+        return False
+    g = s[S_AL_GYR : S_AL_GYR + 3] / n
+    f = s[S_AL_ACC : S_AL_ACC + 3] / n
+    var_g = max(s[S_AL_GYR2] / n - (g[0] ** 2 + g[1] ** 2 + g[2] ** 2), 0.0)
+    var_f = max(s[S_AL_ACC2] / n - (f[0] ** 2 + f[1] ** 2 + f[2] ** 2), 0.0)
+    dt = (s[S_T] - s[S_AL_T0]) / max(n - 1.0, 1.0)
+    sg = p[P_ARW] / math.sqrt(max(dt, 1e-6))
+    sf = max(p[P_VRW] / math.sqrt(max(dt, 1e-6)), 0.05)
+    return var_g < 3.0 * (3.0 * sg) ** 2 and var_f < 3.0 * (3.0 * sf) ** 2
 
 
 @njit(cache=True)
