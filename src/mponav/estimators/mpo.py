@@ -19,6 +19,14 @@ and on the field's dip) and on which channels are active.  ``L̃`` is recomputed
 of these moves by more than a threshold (``recompute_angle_rad`` for directions,
 ``recompute_norm_tol`` for ‖f_n‖) or a channel switches on/off; between recomputations the
 gain is exact for the current attitude.
+
+Degree of stability.  The design can be made on ``F + σI`` (every eigenvalue of ``F − LH``
+left of ``−σ``).  ``mpo`` schedules ``σ(t) = σ_ss + σ₀ e^{−(t−t₀)/τ}`` from the start
+(``startup_margin``, ``startup_tau_s``) and restarts it with a smaller σ₀ when the GPS course
+returns after a gap (``reacquire_*``): a fixed gain has no memory of the initial
+uncertainty and would converge on the slow time constants of the steady design.  The
+schedule ends on the paper's gain (σ = 0); ``mpo-paper`` (:class:`MpoPaperAhrs`) never
+uses it.  See ``docs/mpo_equations.md``.
 """
 
 from __future__ import annotations
