@@ -663,6 +663,17 @@ def rejection_notes(rejected: dict) -> list[str]:
     return [f"{v} {text.get(k, k)} ({k})" for k, v in rejected.items() if v]
 
 
+def alignment_note(t, q_out) -> list[str]:
+    """Say how many leading samples have no estimate (NaN) because the filter was still
+    aligning (levelling, waiting for a GPS fix)."""
+    ok = np.isfinite(q_out[:, 0])
+    if not ok.any() or ok[0]:
+        return []
+    k = int(np.argmax(ok))
+    return [f"the first {k} samples ({t[k] - t[0]:.2f} s) have no estimate (NaN): "
+            "alignment (levelling and the first GPS fix)"]
+
+
 def counters(s) -> dict:
     return {k: int(s[i]) for k, i in COUNTERS.items()}
 

@@ -282,7 +282,7 @@ class InsEkf:
         runtime = time.perf_counter() - t0
         self.state, self.P, self._p = s, P, p
         rejected.update(core.kernel_rejections(s))
-        notes = notes + core.rejection_notes(rejected)
+        notes = notes + core.alignment_note(t, out["q"]) + core.rejection_notes(rejected)
         if s[core.S_INIT] == 0.0:
             notes.append("never aligned: no usable GPS fix after the alignment time")
         extra = core.estimate_extra(out)

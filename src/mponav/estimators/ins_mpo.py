@@ -632,7 +632,7 @@ class InsMpo:
         runtime = time.perf_counter() - t0
         s = self.state
         rejected.update(core.kernel_rejections(s))
-        notes = notes + core.rejection_notes(rejected)
+        notes = notes + core.alignment_note(t, out["q"]) + core.rejection_notes(rejected)
         if s[core.S_INIT] == 0.0:
             notes.append("never aligned: no usable GPS fix after the alignment time")
         info = {
