@@ -435,8 +435,8 @@ def _cmd_demo(args, ui: Ui) -> int:
     for scenario, cfg in DEMO_SCENARIOS.items():
         seed = cfg["seed"] if args.seed is None else args.seed
         ui.info(f"simulating the {scenario} scenario ({cfg['duration_s']:g} s, seed {seed})"
-                + (" (the first run on a machine also compiles the numba kernels: about half"
-                   " a minute)" if scenario == next(iter(DEMO_SCENARIOS)) else ""))
+                + (" (the first run on a machine also compiles the numba kernels: one to two"
+                   " minutes)" if scenario == next(iter(DEMO_SCENARIOS)) else ""))
         log = simulate(scenario, seed=seed, duration_s=cfg["duration_s"])
         folder = out / scenario
         write_native(log, folder / "log", overwrite=True)  # re-running the demo replaces it
