@@ -114,6 +114,10 @@ figures are in-sample), mean total RMSE, BROAD protocol:
    τ 2 s acc σ 0.2 → 2.49 / 2.09 / 1.27, τ 3 s σ 0.2 → 2.53; τ 2 s acc_norm_adapt 1 → 2.72.
    MPO τ 1/2/3 s → 2.91/2.76/2.82; τ 2 s σ 0.2 → 2.71 / 2.29 / 1.29, τ 3 s σ 0.2 → 2.73.
    Chosen for both: τ 2 s, acc σ 0.2 m/s².
+7. a held-out check of step 6 (2-fold: choose τ ∈ {1, 2, 3} s × σ ∈ {0.2, 0.3} on the odd
+   trials, score the even ones, and the other way round): EKF held-out 2.55 / 2.56 (mean
+   2.55; in-sample 2.49), MPO 2.50 / 3.02 (mean 2.76; in-sample 2.71).  The earlier steps
+   (the magnetometer σ and disturbance tolerances) were chosen on all 14 trials.
 """
 
 #: ANSFL quadrotor: a multirotor's accelerometer sees thrust, so the vehicle acceleration
