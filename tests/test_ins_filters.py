@@ -175,13 +175,17 @@ def _matched_imu():
 
 
 @functools.cache  # the four statistics of one set of runs share them
-def _consistency(seeds, duration, matched=False):
+def _consistency(seeds, duration, matched=False, rate_noise=True):
     """Position NIS of every GPS update, and position/velocity/attitude NEES every 10 s."""
     nis, nees = [], {"position": [], "velocity": [], "attitude": []}
     for seed in seeds:
         kw = {"imu_errors": _matched_imu()} if matched else {}
         log = simulate("car", seed=seed, duration_s=duration, **kw)
-        est = InsEkf().run(log)
+        # the filter told what the IMU has: no scale-factor or misalignment errors when matched
+        no_rate = matched or not rate_noise
+        f = InsEkf.from_options(gyro_scale_factor_sigma=0.0,
+                                gyro_misalignment_sigma_rad=0.0) if no_rate else InsEkf()
+        est = f.run(log)
         x = est.extra
         nis.append(x["gps_nis"][np.isfinite(x["gps_nis"][:, 0]), 0])
         r = log.reference
@@ -228,21 +232,21 @@ def test_nees_nis_consistency_many_seeds_model_matched(which):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("which", ["nis", "position", "velocity"])
+@pytest.mark.parametrize("which", ["nis", "position", "velocity", "attitude"])
 def test_nees_nis_consistency_many_seeds(which):
     """The default simulator, with 3000 ppm scale-factor and 0.1° misalignment errors that
-    the model does not have: position and velocity stay consistent."""
+    the 15 states do not have: the rate-dependent attitude noise for them keeps the filter
+    consistent (measured NEES 3.48 / 3.30 / 3.36; without that noise the attitude NEES was
+    5.07)."""
     _check_consistency(seeds=tuple(range(20, 32)), duration=200.0, which=which)
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "known finding: with the simulator's scale-factor (3000 ppm) and misalignment (0.1°) "
-    "errors, which the 15-state model does not have, the attitude NEES mean over 12 seeds x "
-    "200 s is 5.1 against an upper bound of 3.58 (tilt optimistic by ~1.4x per axis); "
-    "without those errors it is 2.8, inside (test above); strict, so a fix shows"))
-def test_attitude_nees_consistency_many_seeds():
-    _check_consistency(seeds=tuple(range(20, 32)), duration=200.0, which="attitude")
+def test_attitude_nees_without_the_rate_noise_is_optimistic():
+    """The other side of that: switched off, the tilt is optimistic (the test can fail)."""
+    _, nees = _consistency(tuple(range(20, 32)), 200.0, rate_noise=False)
+    lo, hi = _chi2_mean_bounds(len(nees["attitude"]), 3)
+    assert nees["attitude"].mean() > hi, (nees["attitude"].mean(), hi)
 
 
 def _bad_gps_log():

@@ -161,7 +161,8 @@ P_SIG_VEL_V = 32
 P_COURSE_AID = 33
 P_COURSE_INTERVAL = 34
 P_ALIGN_GYRO = 35
-PARAM_SIZE = 36
+P_RATE_ERR = 36  # attitude noise density per (rad/s)² of body rate (scale factor, misalignment)
+PARAM_SIZE = 37
 
 
 @dataclass(frozen=True)
@@ -181,6 +182,16 @@ class InsParams:
     gyro_bias_rw_rad_s_sqrt_s: float = math.radians(0.007) * math.sqrt(2.0 / 100.0) * 2.0
     #: accelerometer bias random walk, m/s²/√s (0.2 mg over ~100 s, doubled likewise)
     acc_bias_rw_m_s2_sqrt_s: float = 0.2e-3 * 9.80665 * math.sqrt(2.0 / 100.0) * 2.0
+    #: gyro scale-factor and axis-misalignment errors (1σ; ADIS16407 class: 3000 ppm, 0.1°),
+    #: which the 15 states do not estimate: in the EKF they enter as attitude process noise
+    #: growing with the body rate, ``(σ_sf² + 2 σ_mis²) ‖ω‖² T_c`` (a constant error turns
+    #: into an angle error coherently over a manoeuvre; ``T_c`` stands for that).  Without
+    #: it the attitude NEES on the simulator is 5.1 (tilt optimistic by 1.4× per axis); with
+    #: T_c = 3 s it is 3.36, inside the 99.9 % bound 3.58 (10 s: 2.74; tests/test_ins_filters).
+    #: Set the σ to 0 for an IMU without these errors.  The MPO's design weights do not use it
+    gyro_scale_factor_sigma: float = 3000e-6
+    gyro_misalignment_sigma_rad: float = math.radians(0.1)
+    rate_error_corr_s: float = 3.0
     #: correlation time of the bias *errors* in the error model, s (see models.ins): the
     #: in-run bias correlation time of the IMU model (100 s in the simulator's ADIS16407
     #: class).  Needed by the MPO (detectability); the EKF is insensitive to it (100 s
@@ -313,6 +324,8 @@ class InsParams:
         p[P_COURSE_AID] = float(self.course_aid)
         p[P_COURSE_INTERVAL] = self.course_interval_s
         p[P_ALIGN_GYRO] = self.rest_speed_m_s if self.align_gyro_bias else -1.0
+        p[P_RATE_ERR] = ((self.gyro_scale_factor_sigma ** 2
+                          + 2.0 * self.gyro_misalignment_sigma_rad ** 2) * self.rate_error_corr_s)
         return p
 
 

@@ -49,9 +49,11 @@ def ekf_predict(s, P, p, dt):
     P2 = Phi @ P @ Phi.T
     q = (0.0, 0.0, 0.0, p[core.P_VRW] ** 2, p[core.P_ARW] ** 2, p[core.P_BG_RW] ** 2,
          p[core.P_BA_RW] ** 2)
+    w = s[core.S_GYR : core.S_GYR + 3] - s[core.S_BG : core.S_BG + 3]
+    q_rate = p[core.P_RATE_ERR] * (w[0] ** 2 + w[1] ** 2 + w[2] ** 2)
     for i in range(3):
         P2[3 + i, 3 + i] += q[3] * dt
-        P2[6 + i, 6 + i] += q[4] * dt
+        P2[6 + i, 6 + i] += (q[4] + q_rate) * dt
         P2[9 + i, 9 + i] += q[5] * dt
         P2[12 + i, 12 + i] += q[6] * dt
     P[:, :] = 0.5 * (P2 + P2.T)
