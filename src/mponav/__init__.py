@@ -34,9 +34,9 @@ from mponav._version import __version__
 from mponav.errors import ConfigError, LogFormatError, MissingStreamError, MponavError
 
 __all__ = [
-    "__version__",
-    "MponavError",
+    "ConfigError",
     "LogFormatError",
     "MissingStreamError",
-    "ConfigError",
+    "MponavError",
+    "__version__",
 ]

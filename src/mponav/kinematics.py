@@ -13,7 +13,7 @@ import numpy as np
 
 from mponav.rotation import q_from_rotvec, q_multiply, q_normalize
 
-__all__ = ["GIMBAL_COS_MIN", "euler_rates", "near_gimbal_lock", "propagate_q_wxyz", "integrate_gyro"]
+__all__ = ["GIMBAL_COS_MIN", "euler_rates", "integrate_gyro", "near_gimbal_lock", "propagate_q_wxyz"]
 
 #: |cos(pitch)| below which eq. 4 is evaluated with a clamped cos(pitch)
 GIMBAL_COS_MIN = 1e-6

@@ -28,7 +28,7 @@ import numpy as np
 
 from mponav.errors import LogFormatError
 
-__all__ = ["ImuStream", "MagStream", "GpsStream", "ReferenceStream", "SensorLog", "sanitize"]
+__all__ = ["GpsStream", "ImuStream", "MagStream", "ReferenceStream", "SensorLog", "sanitize"]
 
 
 def _arr(x, ncol=None):

@@ -17,7 +17,7 @@ from mponav.estimators.base import Estimate
 from mponav.evaluation.metrics import ANGLES, euler_errors
 from mponav.log import ReferenceStream
 
-__all__ = ["break_wraps", "plot_attitude", "plot_errors", "plot_comparison", "plot_trajectory"]
+__all__ = ["break_wraps", "plot_attitude", "plot_comparison", "plot_errors", "plot_trajectory"]
 
 #: At most this many points per line (decimated by a stride: the figure cannot show more).
 MAX_POINTS = 20000

@@ -14,20 +14,20 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
-    "wrap_pi",
-    "skew",
     "C_nb_from_euler",
-    "euler_from_C_nb",
-    "q_wxyz_from_euler",
-    "euler_from_q_wxyz",
     "C_nb_from_q_wxyz",
-    "q_wxyz_from_C_nb",
-    "q_multiply",
-    "q_conjugate",
-    "q_normalize",
-    "q_from_rotvec",
-    "rotvec_from_q",
+    "euler_from_C_nb",
+    "euler_from_q_wxyz",
     "q_canonical",
+    "q_conjugate",
+    "q_from_rotvec",
+    "q_multiply",
+    "q_normalize",
+    "q_wxyz_from_C_nb",
+    "q_wxyz_from_euler",
+    "rotvec_from_q",
+    "skew",
+    "wrap_pi",
 ]
 
 #: |cos(pitch)| below which the Euler extraction treats the attitude as gimbal-locked.

@@ -53,19 +53,19 @@ from mponav.errors import MissingStreamError
 from mponav.rotation import C_nb_from_euler, wrap_pi
 
 __all__ = [
-    "DEFAULT_TILT_TAU_S",
-    "DEFAULT_ONLINE_WINDOW_S",
-    "DEFAULT_ONLINE_MIN_SPEED",
-    "DEFAULT_MAX_COURSE_RATE",
     "DEFAULT_MAX_ACCEL",
+    "DEFAULT_MAX_COURSE_RATE",
+    "DEFAULT_ONLINE_MIN_SPEED",
+    "DEFAULT_ONLINE_WINDOW_S",
+    "DEFAULT_TILT_TAU_S",
+    "OnlineHarmonicResult",
     "TiltEstimate",
-    "tilt_from_imu",
+    "apply_harmonic_to_log",
+    "harmonic_pairs_from_log",
     "harmonic_rotate",
     "measured_headings",
-    "harmonic_pairs_from_log",
-    "apply_harmonic_to_log",
-    "OnlineHarmonicResult",
     "online_harmonic_log",
+    "tilt_from_imu",
 ]
 
 #: Time constant (s) of the accelerometer low-pass in the tilt estimate.

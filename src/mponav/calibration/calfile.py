@@ -33,9 +33,9 @@ __all__ = [
     "FORMAT",
     "VERSION",
     "Calibration",
-    "save_calibration",
-    "load_calibration",
     "apply_to_mag",
+    "load_calibration",
+    "save_calibration",
 ]
 
 FORMAT = "mponav-magcal"

@@ -34,14 +34,14 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = [
-    "GeomagModelWarning",
-    "MODELS",
     "MAX_EXTRAPOLATION_YEARS",
+    "MODELS",
+    "GeomagModelWarning",
     "MagneticField",
     "decimal_year",
-    "select_model",
-    "magnetic_field",
     "declination",
+    "magnetic_field",
+    "select_model",
 ]
 
 #: Model name → (coefficient file inside the pygeomag package, first year, last year).

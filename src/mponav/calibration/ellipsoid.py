@@ -69,20 +69,20 @@ from mponav.calibration._errors import CalibrationError
 from mponav.calibration.harmonic import heading_coverage
 
 __all__ = [
-    "MIN_SAMPLES_SPHERE",
-    "MIN_SAMPLES_ELLIPSOID",
-    "PLANAR_THICKNESS",
-    "MIN_SPREAD_REL",
     "MAX_AXIS_RATIO",
-    "OUTLIER_SIGMA",
     "MAX_OFFSET_STD_REL",
-    "MagCalQuality",
-    "HardIronCalibration",
-    "EllipsoidCalibration",
-    "fit_hard_iron",
     "MAX_PLANE_TILT_RAD",
-    "fit_ellipsoid",
+    "MIN_SAMPLES_ELLIPSOID",
+    "MIN_SAMPLES_SPHERE",
+    "MIN_SPREAD_REL",
+    "OUTLIER_SIGMA",
+    "PLANAR_THICKNESS",
+    "EllipsoidCalibration",
+    "HardIronCalibration",
+    "MagCalQuality",
     "direction_quality",
+    "fit_ellipsoid",
+    "fit_hard_iron",
     "up_from_accelerometer",
 ]
 

@@ -42,19 +42,19 @@ from mponav.calibration._errors import CalibrationError
 from mponav.rotation import wrap_pi
 
 __all__ = [
-    "MIN_SAMPLES",
-    "MIN_COVERAGE_RAD",
-    "MAX_CONDITION",
     "DEFAULT_MIN_SPEED",
+    "MAX_CONDITION",
+    "MIN_COVERAGE_RAD",
+    "MIN_SAMPLES",
+    "PAPER_EQ56",
+    "HarmonicCalibration",
+    "OnlineHarmonicCalibrator",
+    "OnlineStatus",
+    "ReferencePairs",
+    "course_from_v_n",
     "harmonic_regressor",
     "heading_coverage",
-    "HarmonicCalibration",
-    "PAPER_EQ56",
-    "course_from_v_n",
-    "ReferencePairs",
     "reference_pairs_from_gps",
-    "OnlineStatus",
-    "OnlineHarmonicCalibrator",
 ]
 
 #: Fewest (measured, reference) pairs for a fit (five unknowns, and room for a residual).

@@ -24,14 +24,14 @@ import numpy as np
 from mponav.rotation import wrap_pi
 
 __all__ = [
-    "wrap_2pi",
-    "tilt_compensate",
-    "magnetic_heading",
-    "magnetic_heading_2pi",
+    "apply_declination",
     "heading_jacobian",
     "heading_jacobian_mag",
-    "apply_declination",
+    "magnetic_heading",
+    "magnetic_heading_2pi",
     "remove_declination",
+    "tilt_compensate",
+    "wrap_2pi",
 ]
 
 #: Horizontal field magnitude, relative to |mag_b|, below which the heading is undefined (NaN).

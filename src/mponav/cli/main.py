@@ -36,7 +36,7 @@ from pathlib import Path
 from mponav._version import __version__
 from mponav.errors import ConfigError, MissingStreamError, MponavError
 
-__all__ = ["main", "build_parser", "Command", "COMMANDS", "Ui"]
+__all__ = ["COMMANDS", "Command", "Ui", "build_parser", "main"]
 
 PROG = "mponav"
 

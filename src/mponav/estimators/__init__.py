@@ -12,7 +12,7 @@ import importlib
 from mponav.errors import ConfigError
 from mponav.estimators.base import Estimate
 
-__all__ = ["Estimate", "METHODS", "available_methods", "make_estimator", "describe_methods"]
+__all__ = ["METHODS", "Estimate", "available_methods", "describe_methods", "make_estimator"]
 
 #: method name -> ("module", "ClassName", one-line description)
 METHODS: dict[str, tuple[str, str, str]] = {

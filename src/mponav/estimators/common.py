@@ -9,8 +9,15 @@ import numpy as np
 
 from mponav.errors import MissingStreamError
 
-__all__ = ["prepare_run", "resolve_declination", "progress_chunks", "stream_notes",
-           "apply_mag_cal", "calibrated_log", "calibrated_mag_sigma"]
+__all__ = [
+    "apply_mag_cal",
+    "calibrated_log",
+    "calibrated_mag_sigma",
+    "prepare_run",
+    "progress_chunks",
+    "resolve_declination",
+    "stream_notes",
+]
 
 
 def _log_date(meta):

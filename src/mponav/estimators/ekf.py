@@ -25,7 +25,7 @@ from mponav.estimators.base import Estimate
 from mponav.estimators.common import prepare_run, progress_chunks
 from mponav.models.ahrs import dcm_from_quat
 
-__all__ = ["EkfAhrs", "ekf_step", "ekf_reference_run"]
+__all__ = ["EkfAhrs", "ekf_reference_run", "ekf_step"]
 
 
 @njit(cache=True)

@@ -45,8 +45,16 @@ from mponav.estimators.base import Estimate
 from mponav.estimators.common import prepare_run, progress_chunks
 from mponav.models import ahrs as model
 
-__all__ = ["MpoParams", "MpoAhrs", "MpoPaperAhrs", "mpo_step", "nav_gain", "body_gain",
-           "current_margin", "mpo_reference_run"]
+__all__ = [
+    "MpoAhrs",
+    "MpoPaperAhrs",
+    "MpoParams",
+    "body_gain",
+    "current_margin",
+    "mpo_reference_run",
+    "mpo_step",
+    "nav_gain",
+]
 
 # gain-schedule state slots
 G_VALID = 0

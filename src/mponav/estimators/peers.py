@@ -53,17 +53,17 @@ from mponav.rotation import (
 )
 
 __all__ = [
+    "EARTH_FRAMES",
     "Q_NED_FROM_ENU",
     "Q_NED_FROM_NWU",
-    "EARTH_FRAMES",
-    "q_nb_from_peer",
-    "q_peer_from_nb",
-    "peer_inputs",
-    "PeerInputs",
-    "VqfAhrs",
-    "OfflineVqfAhrs",
     "FusionAhrs",
     "MadgwickAhrs",
+    "OfflineVqfAhrs",
+    "PeerInputs",
+    "VqfAhrs",
+    "peer_inputs",
+    "q_nb_from_peer",
+    "q_peer_from_nb",
 ]
 
 #: NED ← ENU: x_NED = y_ENU, y_NED = x_ENU, z_NED = −z_ENU.

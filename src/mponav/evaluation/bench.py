@@ -49,16 +49,16 @@ __all__ = [
     "BENCH_DATASETS",
     "BROAD_PARAMS",
     "BROAD_TUNING",
-    "FLIGHT_PARAMS",
     "CAR_PARAMS",
+    "FLIGHT_PARAMS",
     "PROFILES",
-    "parse_trials",
-    "broad_trial_number",
     "bench_items",
-    "make_bench_estimators",
+    "broad_trial_number",
     "evaluate",
-    "run_bench",
     "format_bench",
+    "make_bench_estimators",
+    "parse_trials",
+    "run_bench",
 ]
 
 BENCH_DATASETS = ("broad", "flight", "car")

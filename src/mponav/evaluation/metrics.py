@@ -39,13 +39,13 @@ from mponav.rotation import (
 
 __all__ = [
     "ANGLES",
-    "resample_estimate",
-    "evaluation_mask",
-    "euler_errors",
     "angle_stats",
     "attitude_metrics",
     "broad_errors",
     "broad_metrics",
+    "euler_errors",
+    "evaluation_mask",
+    "resample_estimate",
 ]
 
 #: Order of the Euler angles in every array and in the metric dictionaries.

@@ -28,11 +28,11 @@ from mponav.evaluation.metrics import ANGLES
 
 __all__ = [
     "MISSING_STREAM_COST",
-    "stream_notes",
-    "skipped_notes",
     "comparison_table",
     "quaternion_table",
     "report_dict",
+    "skipped_notes",
+    "stream_notes",
     "write_json",
 ]
 

@@ -47,7 +47,7 @@ from mponav.sim.sensors import (
 )
 from mponav.sim.trajectory import MotionProgram, Segment, generate_trajectory
 
-__all__ = ["ScenarioSpec", "SCENARIOS", "scenario_program", "simulate"]
+__all__ = ["SCENARIOS", "ScenarioSpec", "scenario_program", "simulate"]
 
 S = Segment
 GRADE_3PCT_DEG = math.degrees(math.atan(0.03))

@@ -38,19 +38,19 @@ from mponav.rotation import C_nb_from_q_wxyz, q_conjugate, q_from_rotvec, q_mult
 
 __all__ = [
     "MG",
+    "EarthField",
+    "GpsErrorModel",
     "ImuErrorModel",
     "ImuErrors",
     "MagErrorModel",
-    "GpsErrorModel",
-    "EarthField",
-    "ideal_imu",
-    "gauss_markov",
-    "draw_imu_errors",
-    "corrupt_imu",
-    "earth_field",
-    "magnetometer",
-    "gps_fixes",
     "check_outages",
+    "corrupt_imu",
+    "draw_imu_errors",
+    "earth_field",
+    "gauss_markov",
+    "gps_fixes",
+    "ideal_imu",
+    "magnetometer",
 ]
 
 #: One milli-g in m/s² (standard gravity 9.80665 m/s²).

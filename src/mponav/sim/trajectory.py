@@ -37,7 +37,7 @@ from mponav import earth
 from mponav.errors import ConfigError
 from mponav.rotation import q_canonical, q_wxyz_from_euler, wrap_pi
 
-__all__ = ["Segment", "MotionProgram", "Trajectory", "generate_trajectory", "smooth_command"]
+__all__ = ["MotionProgram", "Segment", "Trajectory", "generate_trajectory", "smooth_command"]
 
 VEHICLES = ("car", "aircraft")
 #: Below this speed (m/s) an aircraft cannot bank (ψ' = g tan φ / V is undefined).
