@@ -477,12 +477,14 @@ def course_realign(s, p):
 @njit(cache=True)
 def apply_correction(s, dx):
     """Inject an error-state correction into the nominal state; returns the new ``C_nb``."""
-    C_old = dcm_from_quat(s[S_Q : S_Q + 4])
+    lowpass = s[S_LP_INIT] > 0.0  # the old attitude is needed only to rotate the low-pass
+    C_old = dcm_from_quat(s[S_Q : S_Q + 4]) if lowpass else np.empty((3, 3))
     q, b = inject_error(s[S_Q : S_Q + 4].copy(), s[S_B : S_B + 3].copy(), dx)
     s[S_Q : S_Q + 4] = q
     s[S_B : S_B + 3] = b
     C = dcm_from_quat(q)
-    rotate_lowpass(s, C_old, C)
+    if lowpass:
+        rotate_lowpass(s, C_old, C)
     return C
 
 

@@ -480,20 +480,26 @@ class MpoAhrs:
                  np.asarray(gyr_b, float), np.asarray(acc_b, float), np.ascontiguousarray(mags), _gps_rows(gps))
         return self.state[core.S_Q : core.S_Q + 4].copy()
 
-    def run(self, log, *, progress=False, mag_cal=None) -> Estimate:
+    def _start(self, log, mag_cal):
+        """Prepare a batch run: parameters completed for the log, nominal sampling intervals
+        from the log, a fresh state.  Returns ``(params, notes, arrays)``."""
         ahrs, notes, log = prepare_run(self.params.ahrs, log, mag_cal)
         params = self.params.replace(ahrs=ahrs)
         self.params_used = params
         arrays = core.stream_arrays(log)
-        t = arrays[0]
-        n = len(t)
         med = lambda x, d: float(np.median(np.diff(x))) if x is not None and len(x) > 1 else d
         self.reset(
-            imu_dt_s=med(t, 0.01),
+            imu_dt_s=med(arrays[0], 0.01),
             mag_dt_s=med(log.mag.t, 0.02) if log.mag is not None and len(log.mag) else None,
             gps_dt_s=med(log.gps.t if log.gps is not None else None, 1.0),
         )
         self._p = params.ahrs.to_array()
+        return params, notes, arrays
+
+    def run(self, log, *, progress=False, mag_cal=None) -> Estimate:
+        params, notes, arrays = self._start(log, mag_cal)
+        t = arrays[0]
+        n = len(t)
         q_out, b_out = np.empty((n, 4)), np.empty((n, 3))
         t0 = time.perf_counter()
         for k0, k1 in progress_chunks(n, progress, desc="mpo"):
@@ -546,18 +552,12 @@ def mpo_reference_run(log, params: MpoParams | None = None) -> np.ndarray:
     (``.py_func``), re-deciding the gain before every sample; the tests compare the compiled
     chunked kernel against it (same quaternions to rounding)."""
     est = MpoAhrs(params)
-    ahrs, _, log = prepare_run(est.params.ahrs, log, None)
-    est.params = est.params.replace(ahrs=ahrs)
-    t, gyr, acc, mag, mag_hi, gps, gps_hi = core.stream_arrays(log)
-    med = lambda x, d: float(np.median(np.diff(x))) if x is not None and len(x) > 1 else d
-    est.reset(imu_dt_s=med(t, 0.01),
-              mag_dt_s=med(log.mag.t, 0.02) if log.mag is not None and len(log.mag) else None,
-              gps_dt_s=med(log.gps.t if log.gps is not None else None, 1.0))
-    est._p = est.params.ahrs.to_array()
+    used, _, arrays = est._start(log, None)
+    t, gyr, acc, mag, mag_hi, gps, gps_hi = arrays
     out = np.empty((len(t), 4))
     for k in range(len(t)):
         if mpo_needs_gain.py_func(est.state, est.gain_state, est._mp):
-            est._update_gain(est.params)
+            est._update_gain(used)
         m_lo = mag_hi[k - 1] if k > 0 else 0
         g_lo = gps_hi[k - 1] if k > 0 else 0
         mpo_step.py_func(est.state, est.gain_state, est.Lt, est._p, est._mp, t[k], gyr[k], acc[k],
