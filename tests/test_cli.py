@@ -320,7 +320,6 @@ BROKEN = {
     "malformed": ("imu.csv", lambda L: _replace_field(L, 5, 2, "abc"), ["line 6", "abc"]),
     "truncated": ("imu.csv", lambda L: L[:-1] + [L[-1][: len(L[-1]) // 2]], ["line"]),
     "misnamed": ("imu.csv", lambda L: [L[0].replace("gyr_x", "gyro_x")] + L[1:], ["gyr_x"]),
-    "duplicate_t": ("imu.csv", lambda L: L[:10] + [L[9]] + L[10:], ["duplicate"]),
     "non_monotonic": ("imu.csv", lambda L: L[:10] + [L[11], L[10]] + L[12:], ["increasing"]),
     "all_nan_mag": ("mag.csv", lambda L: [L[0]] + ["{},nan,nan,nan".format(l.split(",")[0])
                                                    for l in L[1:]], ["NaN"]),
@@ -410,7 +409,7 @@ def test_subprocess_missing_file_exit_2_without_traceback(tmp_path):
 
 def test_subprocess_broken_log_exit_2(tmp_path):
     folder = write_native_by_hand(tmp_path / "b")
-    _edit(folder / "imu.csv", BROKEN["duplicate_t"][1])
+    _edit(folder / "imu.csv", BROKEN["non_monotonic"][1])
     r = _subprocess("compare", str(folder), "--methods", "ekf")
     assert r.returncode == 2, r.stderr
     assert "Traceback" not in r.stderr and "imu.csv" in r.stderr

@@ -318,11 +318,13 @@ def test_non_monotonic_timestamps(tmp_path):
 
 
 def test_duplicate_timestamps(tmp_path):
+    """A duplicated timestamp is a defect real logs have: the later sample is dropped and
+    counted, not fatal (a decreasing time still is, above)."""
     d = tmp_path / "log"
     _write(d, "imu.csv", _imu_text())
     _write(d, "gps.csv", "t,lat,lon,alt\n0,52,13,40\n0,52,13,40\n")
-    e = _err(d)
-    assert e.path == str(d / "gps.csv") and "duplicate timestamp" in e.problem
+    log = read_log(d)
+    assert len(log.gps) == 1 and log.meta["duplicate_samples"] == {"gps": 1}
 
 
 def test_entirely_nan_stream(tmp_path):
@@ -408,7 +410,8 @@ def test_read_log_unknown_option_and_format(tmp_path):
         read_log(d, format="fancy")
     with pytest.raises(LogFormatError, match="unknown log format"):
         detect_format(_write(tmp_path, "x.csv", "a,b\n1,2\n"))
-    assert set(FORMATS) == {"native", "broad", "ansfl", "comma2k19", "ulog", "xio-csv", "generic-csv"}
+    assert set(FORMATS) == {"native", "broad", "ansfl", "comma2k19", "ulog", "xio-csv", "generic-csv",
+                            "ardupilot", "rosbag", "neu-csv"}
 
 
 # ---------------------------------------------------------------------------------------------

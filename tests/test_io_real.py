@@ -232,13 +232,17 @@ def ansfl_dot1() -> SensorLog:
 
 
 def test_ansfl_clock_offset_found_from_the_data(ansfl_dot1):
+    """The default offset comes from sensor data only (the DOT accelerometer against the
+    differentiated AirData velocity).  The README's 180.492 s and the reference-based
+    methods ("rate", "attitude", opt-in) align with the DJI *attitude*, which lags DJI's
+    own velocity by about 0.1 s; the difference must be that lag."""
     meta = ansfl_dot1.meta
-    assert abs(meta["clock_offset_s"] - README_OFFSET_S) < 0.05
-    assert meta["clock_offset_correlation"] > 0.95
-    # An independent signal (the DOT's own fused roll/pitch) gives nearly the same offset.
+    assert meta["clock_offset_correlation"] > 0.85
     att = read_log(need("ansfl"), format="ansfl", dot=1, offset_signal="attitude")
-    assert abs(att.meta["clock_offset_s"] - meta["clock_offset_s"]) < 0.02
     assert abs(att.meta["clock_offset_s"] - README_OFFSET_S) < 0.05
+    lag = meta["reference_latency_s"]
+    assert 0.05 < lag < 0.15
+    assert abs(att.meta["clock_offset_s"] - meta["clock_offset_s"] - lag) < 0.03
 
 
 def test_estimate_clock_offset_recovers_a_known_shift():

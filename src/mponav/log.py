@@ -13,14 +13,29 @@ stream         arrays
                ``v_n``; ``valid`` marks the samples that count in an evaluation
 =============  ========================================================================
 
-Readers return a :class:`SensorLog`; :func:`sanitize` checks it (monotonic time, shapes,
-finite values) and removes isolated non-finite samples from the sensor streams, counting
-them in ``log.meta["skipped_samples"]``.  Non-finite reference samples are kept (they are
-skipped when metrics are computed).
+Readers return a :class:`SensorLog`; :func:`sanitize` checks it (shapes, time order, finite
+values) and repairs what can be repaired without guessing, counting every dropped sample in
+``log.meta`` and saying it in ``log.meta["notes"]``:
+
+* isolated non-finite sensor samples are dropped (``meta["skipped_samples"]``);
+* a sample with the same timestamp as the one before it, in any stream, is dropped (the
+  first is kept; ``meta["duplicate_samples"]``);
+* a sensor time that goes back is an error naming the file and the row: the samples cannot
+  be trusted;
+* the reference is only used for scoring, so a defect of its time never stops a run: samples
+  with a non-finite time are dropped (``meta["skipped_samples"]["reference"]``), and where the
+  time goes back the fewest samples that leave it increasing are dropped
+  (``meta["out_of_order_samples"]["reference"]``).
+
+Non-finite reference *attitudes* are kept (they are skipped when metrics are computed).
+Reader warnings (``meta["warnings"]``) and the timestamp repairs a reader made itself
+(``meta["timestamp_repairs"]``) are copied into the notes too, so that :func:`log_notes`
+gives everything a user must be told before a run.
 """
 
 from __future__ import annotations
 
+from bisect import bisect_left
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -28,7 +43,16 @@ import numpy as np
 
 from mponav.errors import LogFormatError
 
-__all__ = ["GpsStream", "ImuStream", "MagStream", "ReferenceStream", "SensorLog", "sanitize"]
+__all__ = [
+    "GpsStream",
+    "ImuStream",
+    "MagStream",
+    "ReferenceStream",
+    "SensorLog",
+    "log_notes",
+    "sample_counts",
+    "sanitize",
+]
 
 
 def _arr(x, ncol=None):
@@ -122,6 +146,14 @@ class ReferenceStream:
     def __len__(self):
         return len(self.t)
 
+    def subset(self, keep):
+        return ReferenceStream(
+            self.t[keep], self.q_wxyz[keep],
+            *(None if getattr(self, n) is None else getattr(self, n)[keep]
+              for n in ("lat", "lon", "alt", "v_n")),
+            valid=self.valid[keep],
+        )
+
     @property
     def has_position(self) -> bool:
         return self.lat is not None and self.lon is not None and self.alt is not None
@@ -174,33 +206,92 @@ class SensorLog:
         if self.gps is not None:
             out.gps = self.gps.subset((self.gps.t >= t0) & (self.gps.t < t1))
         if self.reference is not None:
-            r, k = self.reference, (self.reference.t >= t0) & (self.reference.t < t1)
-            out.reference = ReferenceStream(
-                r.t[k], r.q_wxyz[k],
-                *(None if getattr(r, n) is None else getattr(r, n)[k]
-                  for n in ("lat", "lon", "alt", "v_n")),
-                valid=r.valid[k],
-            )
+            self_ref = self.reference
+            out.reference = self_ref.subset((self_ref.t >= t0) & (self_ref.t < t1))
         return out
 
 
-def _check_time(t, where, path):
+def _row_text(row_name, stream: str, i: int) -> str:
+    """Where sample ``i`` (0-based) of ``stream`` is: the reader's words ("line 12") or "row i+1"."""
+    if row_name is not None:
+        try:
+            return str(row_name(stream, i))
+        except Exception:  # a locating helper must never hide the real problem
+            pass
+    return f"row {i + 1}"
+
+
+def _longest_increasing(t: np.ndarray) -> np.ndarray:
+    """Mask of a longest strictly increasing subsequence of ``t``: the fewest samples to drop.
+
+    A reference clock that jumps forward once and comes back then drops the few samples of
+    the jump, not everything after it (O(n log n), run only when the time goes back).
+    """
+    tails: list[float] = []  # smallest last value of an increasing run of each length
+    tails_at: list[int] = []
+    prev = np.full(len(t), -1, dtype=np.int64)
+    for i, x in enumerate(t.tolist()):
+        k = bisect_left(tails, x)
+        if k == len(tails):
+            tails.append(x)
+            tails_at.append(i)
+        else:
+            tails[k], tails_at[k] = x, i
+        prev[i] = tails_at[k - 1] if k else -1
+    keep = np.zeros(len(t), dtype=bool)
+    i = tails_at[-1] if tails_at else -1
+    while i >= 0:
+        keep[i] = True
+        i = int(prev[i])
+    return keep
+
+
+def _time_keep(t, stream: str, path, row_name, *, reference: bool) -> tuple[np.ndarray, dict]:
+    """Which samples of a time column to keep, and what was dropped.
+
+    Returns ``(keep mask, {"duplicate": n, "nonfinite": n, "out_of_order": n, "first": text})``.
+    A sample with the same time as the one before it is a duplicate (dropped).  A sensor time
+    that is non-finite or goes back raises naming the row; a reference one is dropped
+    (the fewest samples that leave the time increasing, :func:`_longest_increasing`).
+    """
+    where = f"{stream} stream"
     if t.ndim != 1:
         raise LogFormatError(path, f"{where}: time must be a 1-D column")
     if len(t) == 0:
         raise LogFormatError(path, f"{where}: no samples")
-    if not np.isfinite(t).all():
-        bad = int(np.flatnonzero(~np.isfinite(t))[0])
-        raise LogFormatError(path, f"{where}: non-finite timestamp at row {bad + 1}")
-    d = np.diff(t)
-    if (d == 0).any():
-        i = int(np.flatnonzero(d == 0)[0])
-        raise LogFormatError(path, f"{where}: duplicate timestamp t={t[i]:.6f} at rows {i + 1} and {i + 2}")
-    if (d < 0).any():
-        i = int(np.flatnonzero(d < 0)[0])
-        raise LogFormatError(
-            path, f"{where}: timestamps not increasing (t={t[i]:.6f} then {t[i + 1]:.6f} at row {i + 2})"
-        )
+    info = {"duplicate": 0, "nonfinite": 0, "out_of_order": 0, "first": ""}
+    keep = np.isfinite(t)
+    if not keep.all():
+        bad = int(np.flatnonzero(~keep)[0])
+        if not reference:
+            raise LogFormatError(path, f"{where}: non-finite timestamp at {_row_text(row_name, stream, bad)}")
+        info["nonfinite"] = int((~keep).sum())
+        if not keep.any():
+            return keep, info
+    idx = np.flatnonzero(keep)
+    tk = t[idx]
+    same = np.r_[False, tk[1:] == tk[:-1]]
+    if same.any():
+        i = int(idx[np.flatnonzero(same)[0]])
+        info["duplicate"] = int(same.sum())
+        info["first"] = f"first at {_row_text(row_name, stream, i)}, t={t[i]:.6f}"
+        keep[idx[same]] = False
+        idx, tk = idx[~same], tk[~same]
+    back = np.diff(tk) < 0
+    if back.any():
+        j = int(np.flatnonzero(back)[0])
+        i, n = int(idx[j]), int(idx[j + 1])
+        if not reference:
+            raise LogFormatError(
+                path, f"{where}: timestamps not increasing (t={t[i]:.6f} then {t[n]:.6f} at "
+                f"{_row_text(row_name, stream, n)})"
+            )
+        inc = _longest_increasing(tk)
+        first = int(idx[np.flatnonzero(~inc)[0]])
+        info["out_of_order"] = int((~inc).sum())
+        info["out_of_order_first"] = f"first at {_row_text(row_name, stream, first)}, t={t[first]:.6f}"
+        keep[idx[~inc]] = False
+    return keep, info
 
 
 def _finite_rows(path, where, *arrays, what="samples"):
@@ -213,43 +304,158 @@ def _finite_rows(path, where, *arrays, what="samples"):
     return ok
 
 
-def sanitize(log: SensorLog, path=None) -> SensorLog:
-    """Check a log and drop isolated non-finite sensor samples (counted in the metadata).
+def _as_note_list(notes) -> list[str]:
+    """``meta["notes"]`` as a list of strings (a single string is one note)."""
+    if notes is None:
+        return []
+    if isinstance(notes, str):
+        return [notes]
+    if isinstance(notes, (list, tuple)):
+        return [str(n) for n in notes]
+    return [str(notes)]
+
+
+def sample_counts(value) -> dict[str, int]:
+    """The well-formed entries of a ``{stream: count}`` dict such as ``meta["skipped_samples"]``
+    (non-negative integers; anything else, e.g. ``"many"``, is not a count and is left out)."""
+    if not isinstance(value, dict):
+        return {}
+    return {str(k): int(v) for k, v in value.items()
+            if isinstance(v, (int, np.integer)) and not isinstance(v, (bool, np.bool_)) and v >= 0}
+
+
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}{'' if n == 1 else 's'}"
+
+
+def log_notes(log_or_meta) -> list[str]:
+    """Every note of a log (``meta["notes"]``, then the reader warnings not yet among them,
+    as ``"warning: ..."``), each once, in order: what a user must be told before a run."""
+    meta = log_or_meta if isinstance(log_or_meta, dict) else log_or_meta.meta
+    out: list[str] = []
+    for n in _as_note_list(meta.get("notes")) + [f"warning: {w}" for w in _as_note_list(meta.get("warnings"))]:
+        if n not in out:
+            out.append(n)
+    return out
+
+
+def _repair_notes(repairs) -> list[str]:
+    """Notes for the reader's own ``meta["timestamp_repairs"]`` ({stream: {"reordered", "duplicates_dropped"}})."""
+    out = []
+    if not isinstance(repairs, dict):
+        return out
+    for name, r in repairs.items():
+        if not isinstance(r, dict):
+            continue
+        parts = []
+        c = sample_counts(r)
+        n_re, n_dup = c.get("reordered", 0), c.get("duplicates_dropped", 0)
+        if n_re:
+            parts.append(f"{_plural(n_re, 'step')} back in time sorted")
+        if n_dup:
+            parts.append(f"{_plural(n_dup, 'duplicated timestamp')} dropped")
+        if parts:
+            out.append(f"{name}: {' and '.join(parts)} by the reader")
+    return out
+
+
+def sanitize(log: SensorLog, path=None, *, row_name=None) -> SensorLog:
+    """Check a log and repair what needs no guess (see the module docstring); returns ``log``.
 
     Raises :class:`LogFormatError` naming ``path`` (or the stream) for shape mismatches,
-    duplicate or decreasing timestamps and streams that are entirely NaN/Inf.
+    non-finite or decreasing sensor timestamps and streams that are entirely NaN/Inf.
+    ``row_name(stream, i)`` says where sample ``i`` (0-based, as given) of a stream is in
+    the file (e.g. ``"line 12"``); without it messages say ``"row i+1"``.  Counts of what
+    was dropped go to ``meta["skipped_samples"]`` (non-finite), ``meta["duplicate_samples"]``
+    and ``meta["out_of_order_samples"]`` (only when not empty) and into ``meta["notes"]``.
+    Calling it again on its own result changes nothing.
     """
-    skipped = dict(log.meta.get("skipped_samples", {}))
+    meta = log.meta
+    skipped = sample_counts(meta.get("skipped_samples"))
+    duplicates = sample_counts(meta.get("duplicate_samples"))
+    out_of_order = sample_counts(meta.get("out_of_order_samples"))
+    notes = _as_note_list(meta.get("notes"))
+
+    def note(text: str) -> None:
+        if text not in notes:
+            notes.append(text)
+
+    def dropped_duplicates(name: str, info: dict) -> None:
+        if info["duplicate"]:
+            duplicates[name] = duplicates.get(name, 0) + info["duplicate"]
+            note(f"{_plural(info['duplicate'], f'duplicated {name} timestamp')} dropped "
+                 f"({info['first']}; the first sample of each kept)")
+
     streams = {"imu": log.imu, "mag": log.mag, "gps": log.gps}
     for name, s in streams.items():
         if s is None:
             continue
         where = f"{name} stream"
-        _check_time(s.t, where, path)
-        cols = {"imu": ("gyr_b", "acc_b"), "mag": ("mag_b",), "gps": ("lat", "lon", "alt")}[name]
+        cols = {"imu": ("gyr_b", "acc_b"), "mag": ("mag_b",), "gps": ("lat", "lon", "alt", "v_n")}[name]
+        n_t = len(s.t) if s.t.ndim == 1 else -1
         for c in cols:
             a = getattr(s, c)
-            if len(a) != len(s.t):
-                raise LogFormatError(path, f"{where}: {c} has {len(a)} rows but t has {len(s.t)}")
+            if n_t >= 0 and len(a) != n_t:
+                raise LogFormatError(path, f"{where}: {c} has {len(a)} rows but t has {n_t}")
             if a.ndim == 2 and a.shape[1] != 3:
                 raise LogFormatError(path, f"{where}: {c} must have 3 columns, has {a.shape[1]}")
-        ok = _finite_rows(path, where, *(getattr(s, c) for c in cols))
+        if name == "gps":
+            for k, v in s.extra.items():
+                if n_t >= 0 and len(v) != n_t:
+                    raise LogFormatError(path, f"{where}: extra column {k} has {len(v)} rows but t has {n_t}")
+        keep, info = _time_keep(s.t, name, path, row_name, reference=False)
+        if not keep.all():
+            s = s.subset(keep)
+            setattr(log, name, s)
+        dropped_duplicates(name, info)
+        finite_cols = cols if name != "gps" else ("lat", "lon", "alt")  # GPS velocity may be NaN
+        ok = _finite_rows(path, where, *(getattr(s, c) for c in finite_cols))
         n_bad = int((~ok).sum())
         if n_bad:
             skipped[name] = skipped.get(name, 0) + n_bad
             setattr(log, name, s.subset(ok))
-    if log.gps is not None and len(log.gps.v_n) != len(log.gps.t):
-        raise LogFormatError(path, f"gps stream: v_n has {len(log.gps.v_n)} rows but t has {len(log.gps.t)}")
     if log.reference is not None:
         r = log.reference
-        _check_time(r.t, "reference stream", path)
-        if r.q_wxyz.shape != (len(r.t), 4):
-            raise LogFormatError(path, f"reference stream: q_wxyz must be ({len(r.t)}, 4), is {r.q_wxyz.shape}")
+        n_t = len(r.t) if r.t.ndim == 1 else -1
+        if n_t >= 0 and r.q_wxyz.shape != (n_t, 4):
+            raise LogFormatError(path, f"reference stream: q_wxyz must be ({n_t}, 4), is {r.q_wxyz.shape}")
+        for c in ("lat", "lon", "alt", "v_n", "valid"):
+            a = getattr(r, c)
+            if a is not None and n_t >= 0 and len(a) != n_t:
+                raise LogFormatError(path, f"reference stream: {c} has {len(a)} rows but t has {n_t}")
+        keep, info = _time_keep(r.t, "reference", path, row_name, reference=True)
+        if not keep.any():
+            r = log.reference = None
+            note("reference dropped: every timestamp is NaN or Inf (nothing to score against)")
+        elif not keep.all():
+            r = r.subset(keep)
+            log.reference = r
+        if info["nonfinite"]:
+            skipped["reference"] = skipped.get("reference", 0) + info["nonfinite"]
+        dropped_duplicates("reference", info)
+        if info["out_of_order"]:
+            out_of_order["reference"] = out_of_order.get("reference", 0) + info["out_of_order"]
+            note(f"{_plural(info['out_of_order'], 'reference sample')} dropped where the reference time "
+                 f"goes back ({info['out_of_order_first']}; the fewest that leave it increasing; "
+                 "the reference only scores the estimate)")
+    if log.reference is not None:
+        r = log.reference
         if not np.isfinite(r.q_wxyz).all(axis=1).any():
             raise LogFormatError(path, "reference stream: every attitude sample is NaN or Inf")
         norm = np.linalg.norm(r.q_wxyz, axis=1)
         ok = np.isfinite(norm)
         if ok.any() and (np.abs(norm[ok] - 1.0) > 1e-3).any():
             raise LogFormatError(path, "reference stream: quaternions are not unit length (expected qw,qx,qy,qz)")
-    log.meta["skipped_samples"] = skipped
+    for n in _repair_notes(meta.get("timestamp_repairs")):
+        note(n)
+    for w in _as_note_list(meta.get("warnings")):
+        note(f"warning: {w}")
+    meta["skipped_samples"] = skipped
+    for key, counts in (("duplicate_samples", duplicates), ("out_of_order_samples", out_of_order)):
+        if counts:
+            meta[key] = counts
+        else:
+            meta.pop(key, None)
+    if notes or "notes" in meta:
+        meta["notes"] = notes
     return log

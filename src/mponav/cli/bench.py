@@ -13,7 +13,7 @@ from mponav.evaluation.bench import BENCH_DATASETS, DEFAULT_METHODS
 
 
 def add_arguments(p) -> None:
-    from mponav.cli.main import _methods_list
+    from mponav.cli.main import _add_params, _methods_list
 
     p.add_argument("dataset", choices=BENCH_DATASETS,
                    help="broad: the BROAD trials; flight: the ANSFL quadrotor session; "
@@ -28,9 +28,13 @@ def add_arguments(p) -> None:
                    help="write the results per trial and method as JSON")
     p.add_argument("--trials", default=None, metavar="LIST",
                    help="BROAD trial numbers, e.g. 1,2,32 or 1-10,32 (default: all in the folder)")
+    # default auto (the documented defaults) as everywhere; --profile broad / multirotor / car
+    # give the per-dataset sets, tuned on that data (the output says so: in-sample)
+    _add_params(p)
 
 
 def handler(args, ui) -> int:
+    from mponav.cli.main import _select_params
     from mponav.evaluation.bench import bench_items, format_bench, parse_trials, run_bench
     from mponav.evaluation.report import write_json
     from mponav.io.datadir import data_dir
@@ -38,12 +42,17 @@ def handler(args, ui) -> int:
     trials = parse_trials(args.trials)
     base = data_dir(args.data)
     where = "given with --data" if args.data is not None else "the configured data directory"
+    sel = _select_params(args, args.methods)  # methods and parameters checked first
     items = bench_items(args.dataset, args.data, trials)  # a clear error before any run
     ui.info(f"data: {base} ({where}); {len(items)} trial(s); methods: {', '.join(args.methods)}")
+    ui.note(sel.summary())
+    for n in sel.notes:
+        ui.note(n)
     bar = _Bar(ui, len(items) * len(args.methods))
     try:
         res = run_bench(args.dataset, data=args.data, methods=args.methods, trials=trials,
-                        progress=bar.update, on_note=lambda n: bar.write(f"note: {n}"))
+                        progress=bar.update, on_note=lambda n: bar.write(f"note: {n}"),
+                        selection=sel)
     finally:
         bar.close()
     ui.result(format_bench(res))

@@ -3,13 +3,20 @@
 Subcommands (``mponav <command> --help`` for each)::
 
     mponav demo [--out DIR] [--seed N]
-    mponav simulate {car,flight} --out DIR [--seed N] [--duration S] [--gps-outage T0:T1 ...]
+    mponav simulate {car,flight,multirotor,rover} --out DIR [--seed N] [--duration S]
+                    [--gps-outage T0:T1 ...]
     mponav run LOG --method ekf --out FILE.csv [--format F] [--mag-cal CAL.json|online-harmonic]
     mponav compare LOG --methods ekf,mpo [--json FILE] [--plot DIR] [--skip S] [--format F]
     mponav convert IN OUT [--format F]
     mponav sweep LOG [--horizons 2,4] [--terms 5,10] [--json FILE]
     mponav calibrate LOG --method {harmonic,ellipsoid,hard-iron} --out CAL.json
     mponav bench {broad,flight,car} [--data DIR] [--methods M1,M2] [--json FILE]
+    mponav params [--method M] [--profile P] [--json]
+
+Parameters (run, compare, sweep, bench): ``--profile NAME`` (default ``auto``: the
+documented defaults), ``--param KEY=VALUE`` (repeatable), ``--params FILE.toml``; run and
+compare also take ``--declination DEG``, ``--location LAT,LON[,ALT]``, ``--date YYYY-MM-DD``
+(:mod:`mponav.profiles`).
 
 Output: results (tables) go to stdout; notes, progress bars and "wrote ..." lines go to
 stderr, and ``-q`` silences them.  Errors: every :class:`~mponav.errors.MponavError` and
@@ -96,9 +103,10 @@ def _methods_list(text: str) -> list[str]:
     return list(dict.fromkeys(names))  # keep order, drop repeats
 
 
-def _make_estimators(names: Sequence[str]) -> dict:
-    """Estimator instances by name; an unknown or unavailable name is a ConfigError that
-    lists the available ones (raised before any log is read)."""
+def _make_estimators(names: Sequence[str], params: dict[str, dict] | None = None) -> dict:
+    """Estimator instances by name, with ``params`` ``{name: keyword arguments}`` (a
+    profile and the user's overrides, :func:`_select_params`); an unknown or unavailable
+    name is a ConfigError that lists the available ones (raised before any log is read)."""
     from mponav.estimators import METHODS, available_methods, make_estimator
 
     for name in names:
@@ -107,7 +115,7 @@ def _make_estimators(names: Sequence[str]) -> dict:
             listed = (", ".join(avail) if avail
                       else f"none can be imported here (known: {', '.join(METHODS)})")
             raise ConfigError(f"unknown method {name!r}; available: {listed}")
-    return {name: make_estimator(name) for name in names}
+    return {name: make_estimator(name, **(params or {}).get(name, {})) for name in names}
 
 
 def _read_log(path: str, fmt: str | None, opts=()):
@@ -141,11 +149,13 @@ def _describe_log(log, path) -> str:
 
 
 def _print_log_notes(log, ui: Ui) -> list[str]:
-    """Before running: what the missing streams cost and how many samples the reader skipped."""
+    """Before running: what the missing streams cost, how many samples the reader skipped,
+    and the reader's notes and warnings (:func:`mponav.log.log_notes`), each once."""
     from mponav.evaluation.report import skipped_notes, stream_notes
+    from mponav.log import log_notes
 
     notes = stream_notes(log) + skipped_notes(log)
-    notes += _new_notes([str(n) for n in log.meta.get("notes") or []], notes)
+    notes += _new_notes(log_notes(log), notes)
     for n in notes:
         ui.note(n)
     return notes
@@ -234,7 +244,7 @@ def _write_estimate_csv(est, path) -> Path:
 
 
 def _compare(log, log_label: str, estimators: dict, ui: Ui, *, mag_cal=None, skip_s=0.0,
-             json_path=None, plot_dir=None, title=None, broad_errors=False):
+             json_path=None, plot_dir=None, title=None, broad_errors=False, parameters=None):
     """Run every estimator on ``log``, print the table, write JSON/plots; returns the report."""
     from mponav.evaluation.metrics import attitude_metrics
     from mponav.evaluation.report import (
@@ -267,6 +277,8 @@ def _compare(log, log_label: str, estimators: dict, ui: Ui, *, mag_cal=None, ski
     if nav_results:
         ui.result(nav_table(nav_results))
     extra = {"skip_s": skip_s}
+    if parameters is not None:  # the profile and overrides the methods ran with
+        extra["parameters"] = parameters
     if "reference_kind" in log.meta:  # e.g. an autopilot's own estimate, not ground truth
         extra["reference_kind"] = log.meta["reference_kind"]
     report = report_dict(results, log=log_label, samples=len(log.imu), notes=notes, **extra)
@@ -345,8 +357,102 @@ def _add_mag_cal(p):
                         "'online-harmonic' to fit one online from GPS course")
 
 
+def _add_params(p):
+    """``--profile``, ``--param`` and ``--params``: the parameters of every method
+    (:mod:`mponav.profiles`; ``mponav params`` lists them)."""
+    p.add_argument("--profile", default=None, metavar="NAME",
+                   help="parameter profile: auto (default: the documented defaults, one set "
+                        "for all vehicles), default, broad, multirotor, car "
+                        "(see 'mponav params')")
+    p.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
+                   help="set one parameter, repeatable (e.g. --param acc_lowpass_s=2); a "
+                        "KEY_rad parameter also as KEY_deg in degrees (mag_heading_sigma_deg=10); "
+                        "applied to every selected method that has it")
+    p.add_argument("--params", dest="params_file", default=None, metavar="FILE.toml",
+                   help="parameters from a TOML file: top-level keys for every method, a "
+                        "[method] table for one, optional profile = \"NAME\"; --param wins")
+
+
+def _declination_deg(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of degrees: {text!r}") from None
+    if not (-180.0 <= x <= 180.0):
+        raise argparse.ArgumentTypeError(f"must be within [-180, 180] degrees, got {text!r}")
+    return x
+
+
+def _location(text: str) -> dict:
+    parts = [x.strip() for x in text.split(",")]
+    try:
+        vals = [float(x) for x in parts]
+    except ValueError:
+        vals = []
+    if len(vals) not in (2, 3) or not all(math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(f"expected LAT,LON[,ALT] in degrees (and metres), "
+                                         f"got {text!r}")
+    lat, lon = vals[0], vals[1]
+    if not -90.0 <= lat <= 90.0:
+        raise argparse.ArgumentTypeError(f"latitude {lat:g} is outside [-90, 90] degrees")
+    if not -180.0 <= lon < 360.0:
+        raise argparse.ArgumentTypeError(f"longitude {lon:g} is outside [-180, 360) degrees")
+    return {"lat_deg": lat, "lon_deg": lon, "alt_m": vals[2] if len(vals) == 3 else 0.0}
+
+
+def _iso_date(text: str) -> str:
+    import datetime
+
+    try:
+        return datetime.date.fromisoformat(text.strip()).isoformat()
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a date YYYY-MM-DD, got {text!r}") from None
+
+
+def _add_where(p):
+    """Where and when the log was recorded (for the magnetic declination)."""
+    p.add_argument("--declination", type=_declination_deg, default=None, metavar="DEG",
+                   help="magnetic declination in degrees (east positive): sets declination_rad "
+                        "of every method that has it, and the log's own for the peers")
+    p.add_argument("--location", type=_location, default=None, metavar="LAT,LON[,ALT]",
+                   help="where the log was recorded (degrees, metres) when it does not say: "
+                        "with its date, the geomagnetic model gives the declination")
+    p.add_argument("--date", type=_iso_date, default=None, metavar="YYYY-MM-DD",
+                   help="the day the log was recorded, when it does not say")
+
+
+def _select_params(args, names: Sequence[str], ui: Ui | None = None, log=None):
+    """The profile and parameters of ``names`` (:func:`mponav.profiles.select_params`);
+    with ``ui`` the one note saying which profile and overrides were used (and where a key
+    applied to only some methods).  Method names are checked first."""
+    from mponav.profiles import select_params
+
+    _make_estimators(names)  # an unknown method: that error, before the parameters'
+    optional = []
+    if getattr(args, "declination", None) is not None:
+        optional.append(("declination_rad", math.radians(args.declination), "--declination"))
+    sel = select_params(names, args.profile, args.param, args.params_file, log=log,
+                        optional=optional)
+    if ui is not None:
+        ui.note(sel.summary())
+        for n in sel.notes:
+            ui.note(n)
+    return sel
+
+
+def _apply_where(args, log) -> None:
+    """``--location``, ``--date`` and ``--declination`` onto the log's metadata."""
+    if getattr(args, "location", None) is not None:
+        log.meta["location"] = dict(args.location)
+    if getattr(args, "date", None) is not None:
+        log.meta["date"] = args.date
+    if getattr(args, "declination", None) is not None:  # the peers read it from the log
+        log.meta["declination_rad"] = math.radians(args.declination)
+
+
 def _add_simulate(p):
-    p.add_argument("scenario", choices=["car", "flight"], help="which trajectory to simulate")
+    p.add_argument("scenario", choices=["car", "flight", "multirotor", "rover"],
+                   help="which trajectory to simulate")
     p.add_argument("--out", "-o", required=True, metavar="DIR", help="output folder (native log)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--duration", type=_pos_float, default=None, metavar="S",
@@ -376,13 +482,18 @@ def _add_run(p):
                    help="output CSV: t,roll,pitch,yaw,qw,qx,qy,qz (degrees, body→NED)")
     _add_format(p)
     _add_mag_cal(p)
+    _add_params(p)
+    _add_where(p)
 
 
 def _cmd_run(args, ui: Ui) -> int:
-    estimators = _make_estimators([args.method])
+    _select_params(args, [args.method])  # the method and its parameters checked before reading
     log = _read_log(args.log, args.format, args.opt)
+    _apply_where(args, log)
     mag_cal = _load_mag_cal(args.mag_cal, log, ui)
     ui.info(_describe_log(log, args.log))
+    sel = _select_params(args, [args.method], ui, log)
+    estimators = _make_estimators([args.method], sel.params)
     notes = _print_log_notes(log, ui)
     est = _run_one(args.method, estimators[args.method], log, ui, mag_cal, notes)
     path = _write_estimate_csv(est, args.out)
@@ -403,15 +514,21 @@ def _add_compare(p):
                         "heading, inclination RMSE)")
     _add_format(p)
     _add_mag_cal(p)
+    _add_params(p)
+    _add_where(p)
 
 
 def _cmd_compare(args, ui: Ui) -> int:
-    estimators = _make_estimators(args.methods)
+    _select_params(args, args.methods)  # methods and parameters checked before reading
     log = _read_log(args.log, args.format, args.opt)
+    _apply_where(args, log)
     mag_cal = _load_mag_cal(args.mag_cal, log, ui)
     ui.info(_describe_log(log, args.log))
+    sel = _select_params(args, args.methods, ui, log)
+    estimators = _make_estimators(args.methods, sel.params)
     _compare(log, str(args.log), estimators, ui, mag_cal=mag_cal, skip_s=args.skip,
-             json_path=args.json, plot_dir=args.plot, broad_errors=args.broad_errors)
+             json_path=args.json, plot_dir=args.plot, broad_errors=args.broad_errors,
+             parameters=sel.as_dict())
     return 0
 
 
@@ -471,6 +588,30 @@ def _cmd_convert(args, ui: Ui) -> int:
     return 0
 
 
+def _add_params_cmd(p):
+    p.add_argument("--method", "-m", default=None, metavar="M",
+                   help="only this method's parameters (default: every method)")
+    p.add_argument("--profile", default=None, metavar="NAME",
+                   help="show the values this profile sets (auto, default, broad, multirotor, car)")
+    p.add_argument("--json", action="store_true", help="print JSON instead of the tables")
+
+
+def _cmd_params(args, ui: Ui) -> int:
+    from mponav.profiles import format_params, params_report
+
+    methods = None
+    if args.method is not None:
+        from mponav.profiles import parameter_table
+
+        parameter_table(args.method)  # an unknown method: one line with the closest names
+        methods = [args.method]
+    if args.json:
+        ui.result(json.dumps(params_report(methods, args.profile), indent=2, ensure_ascii=False))
+    else:
+        ui.result(format_params(methods, args.profile))
+    return 0
+
+
 @dataclass(frozen=True)
 class Command:
     """One subcommand: its help line, its arguments and its handler."""
@@ -507,6 +648,8 @@ COMMANDS: dict[str, Command] = {
                          *_lazy("mponav.cli.calibrate")),
     "bench": Command("benchmark the methods on real data (BROAD, flight, car)",
                      *_lazy("mponav.cli.bench")),
+    "params": Command("list the parameter profiles and every method's parameters "
+                      "(default, unit, meaning)", _add_params_cmd, _cmd_params),
 }
 
 

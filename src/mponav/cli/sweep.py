@@ -32,7 +32,7 @@ def _ints(text: str) -> list[int]:
 
 
 def add_arguments(p) -> None:
-    from mponav.cli.main import _add_format, _add_mag_cal, _nonneg_float
+    from mponav.cli.main import _add_format, _add_mag_cal, _add_params, _nonneg_float
 
     p.add_argument("log", metavar="LOG", help="log file or folder with a reference attitude")
     p.add_argument("--horizons", type=_floats, default=[2.0, 4.0], metavar="TP1,TP2",
@@ -48,21 +48,28 @@ def add_arguments(p) -> None:
     p.add_argument("--json", metavar="FILE", default=None, help="write the sweep as JSON")
     _add_format(p)
     _add_mag_cal(p)
+    _add_params(p)  # for every run; the sweep's own horizon_s and n_terms win
 
 
 def handler(args, ui) -> int:
-    from mponav.cli.main import _describe_log, _load_mag_cal, _make_estimators, _read_log
+    from mponav.cli.main import _describe_log, _load_mag_cal, _read_log, _select_params
     from mponav.evaluation.report import write_json
     from mponav.evaluation.sweep import run_sweep, sweep_table
 
     baseline = None if args.baseline.lower() == "none" else args.baseline
-    _make_estimators([args.method] + ([baseline] if baseline else []))  # names checked first
+    names = [args.method] + ([baseline] if baseline and baseline != args.method else [])
+    _select_params(args, names)  # names and parameters checked before reading
     log = _read_log(args.log, args.format, args.opt)
     if log.reference is None:
         raise ConfigError(f"{args.log}: the log has no reference attitude, so there is "
                           "nothing to sweep against")
     mag_cal = _load_mag_cal(args.mag_cal, log, ui)
     ui.info(_describe_log(log, args.log))
+    sel = _select_params(args, names, ui, log)
+    swept = [k for k in ("horizon_s", "n_terms") if k in sel.user.get(args.method, {})]
+    if swept:
+        ui.note(f"{', '.join(swept)} of {args.method} set by --horizons/--terms, not by the "
+                "parameters given")
     runs = len(args.horizons) * len(args.terms) + (1 if baseline else 0)
     bar = ui.progress("sweep", runs)
     done = [0]
@@ -77,11 +84,12 @@ def handler(args, ui) -> int:
     try:
         report = run_sweep(log, args.horizons, args.terms, method=args.method,
                            baseline=baseline, mag_cal=mag_cal, skip_s=args.skip,
-                           on_run=on_run)
+                           on_run=on_run, params=sel.params)
     finally:
         if bar is not None:
             bar.close()
     report["log"] = str(args.log)
+    report["parameters"] = sel.as_dict()
     for kind, first in report["warnings"].items():
         n = sum(r["warnings"] for r in report["rows"])
         ui.note(f"{kind} in {n} gain designs, e.g.: {first}")

@@ -30,12 +30,26 @@ METHODS: dict[str, tuple[str, str, str]] = {
 }
 
 
+#: The optional package each peer method needs (the ``peers`` extra): the adapters import
+#: it only when an instance is made, so :func:`_load` checks it up front.
+PEER_PACKAGES = {"vqf": "vqf", "vqf-offline": "vqf", "fusion": "imufusion", "madgwick": "ahrs"}
+
+
 def _load(name: str):
     if name not in METHODS:
         raise ConfigError(
             f"unknown method {name!r}; available: {', '.join(available_methods())}"
         )
     module, cls, _ = METHODS[name]
+    pkg = PEER_PACKAGES.get(name)
+    if pkg is not None:
+        try:
+            importlib.import_module(pkg)
+        except ImportError as exc:
+            raise ConfigError(
+                f"method {name!r} needs the package {pkg}, which cannot be imported here ({exc}); "
+                f"install it with: pip install {pkg} (or all peers: pip install -e \".[peers]\")"
+            ) from exc
     try:
         return getattr(importlib.import_module(module), cls)
     except (ImportError, AttributeError) as exc:  # an optional peer that is not installed

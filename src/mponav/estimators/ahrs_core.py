@@ -18,6 +18,7 @@ import numpy as np
 from numba import njit
 
 from mponav.errors import ConfigError
+from mponav.estimators.course_check import CV_SIZE, CV_VALID, cv_accumulate, cv_fix, cv_reset
 from mponav.models.ahrs import (
     course_innovation,
     dcm_from_quat,
@@ -64,7 +65,12 @@ S_N_ZARU = 46
 S_FLP = 48  # 3, low-passed measured specific force in NED (acc_lowpass_s > 0)
 S_PLP = 51  # 3, the same low-pass of its prediction (gravity + vehicle acceleration)
 S_LP_INIT = 54  # 1 once the low-pass holds a value
-STATE_SIZE = 56
+S_CV = 56  # CV_SIZE slots: the course-as-heading test (:mod:`.course_check`)
+S_RLP_G = S_CV + CV_SIZE  # 3, low-passed gyro (rest detection from the IMU)
+S_RLP_A = S_RLP_G + 3  # 3, low-passed accelerometer
+S_REST_S = S_RLP_A + 3  # seconds the IMU has looked still
+S_RLP_INIT = S_REST_S + 1
+STATE_SIZE = S_RLP_INIT + 1
 
 COUNTERS = {
     "gravity_updates": S_N_ACC,
@@ -108,19 +114,34 @@ P_REST_SPEED = 26
 P_ZARU_SIG_MIN = 27
 P_COURSE_REALIGN = 28
 P_ACC_LP_TAU = 29
-PARAM_SIZE = 30
+P_CV_ON = 30
+P_CV_TOL = 31
+P_CV_SIGV = 32
+P_CV_AMIN = 33
+P_CV_BETA = 34
+P_CV_NEVID = 35
+P_CV_GAP = 36
+P_REST_GYR = 37
+P_REST_ACC = 38
+P_REST_MIN_S = 39
+P_CV_MAG = 40
+PARAM_SIZE = 41
 
 YAW_FROM_MAG = 1.0
 YAW_FROM_COURSE = 2.0
 
-ACC_COMP_MODES = {"off": 0, "body-velocity": 1, "gps-difference": 2}
+ACC_COMP_MODES = {"off": 0, "body-velocity": 1, "gps-difference": 2, "auto": 3}
 
 
 @dataclass(frozen=True)
 class AhrsParams:
     """Noise model and options shared by the AHRS estimators (SI units; names say so).
 
-    The defaults describe an ADIS16407-class IMU on a car or aircraft with a 1 Hz GPS.
+    The noise defaults describe an ADIS16407-class IMU on a car or aircraft with a 1 Hz
+    GPS; the course test and the IMU rest detection make them safe on vehicles that do
+    not move along their x axis.  The candidate one-set-for-all-vehicles (profile
+    ``all-vehicles``) and its figures on every real log: ``docs/results.md`` §0,
+    ``benchmarks/realdata_defaults.py``.
     """
 
     #: gyro angle random walk (white rate noise), rad/√s  (2 °/√h)
@@ -142,6 +163,29 @@ class AhrsParams:
     course_sigma_rad: float = math.radians(1.0)
     #: GPS course is used only above this horizontal speed, m/s
     course_min_speed_m_s: float = 5.0
+    #: test from the data whether the course is a heading (the vehicle moves along its
+    #: body x axis: :mod:`mponav.estimators.course_check`) and use it only while it is;
+    #: False (default for now: the simulator's pinned car/flight acceptance needs the
+    #: course from the first fix) trusts every course above ``course_min_speed_m_s``,
+    #: which is right only for a car or an aircraft; the ``all-vehicles`` and
+    #: ``multirotor`` profiles switch the test on
+    course_check: bool = False
+    #: the course and the gyro heading must turn together within this between fixes, rad
+    course_check_tol_rad: float = math.radians(10.0)
+    #: GPS velocity noise per axis for the course noise ``σ_v/|v|`` in that test, m/s
+    gps_vel_sigma_m_s: float = 0.1
+    #: horizontal acceleration (accelerometer and GPS) above which a fix says whether the
+    #: vehicle moves along its x axis, m/s²
+    course_check_acc_m_s2: float = 0.7
+    #: ... it does when the crab angle between the two accelerations is below this, rad
+    course_check_crab_rad: float = math.radians(30.0)
+    #: fixes of such evidence before the course is used as a heading
+    course_check_evidence: int = 3
+    #: fast fixes further apart than this break the test's chain, s
+    course_check_gap_s: float = 3.0
+    #: a magnetometer heading within ``course_check_crab_rad`` of the course on
+    #: ``course_check_evidence`` consecutive fixes counts as evidence too
+    course_check_mag_agree: bool = True
     #: normalised-innovation gates (χ²); above it the measurement is down-weighted by gate/NIS
     gate_acc_chi2: float = 16.3  # 3 dof, 99.9 %
     gate_heading_chi2: float = 50.0  # 1 dof, ~7σ: a heading outlier, not a calibration error
@@ -161,7 +205,9 @@ class AhrsParams:
     mag_heading_only: bool = True
     #: vehicle-acceleration compensation of the gravity measurement from GPS velocity:
     #: "body-velocity" (velocity fixed in body axes between fixes: cars, aircraft),
-    #: "gps-difference" (finite differences of GPS velocity: multirotors), "off"
+    #: "gps-difference" (finite differences of GPS velocity: multirotors), "off", or
+    #: "auto": body-velocity while the course test (``course_check``) finds the vehicle
+    #: moving along its body x axis, GPS differences otherwise
     acc_compensation: str = "body-velocity"
     #: initial std of tilt, yaw (rad) and gyro bias (rad/s)
     P0_tilt_rad: float = math.radians(5.0)
@@ -174,9 +220,17 @@ class AhrsParams:
     #: GPS velocity older than this is not used for acceleration compensation, s
     gps_timeout_s: float = 2.5
     #: zero-angular-rate update while GPS says the vehicle stands still (two consecutive
-    #: fixes slower than ``rest_speed_m_s``): the averaged gyro then measures the bias
+    #: fixes slower than ``rest_speed_m_s``, or no recent GPS) *and* the IMU looks still
+    #: (below the three thresholds after: a hovering multirotor is still in GPS, not in its
+    #: gyro): the averaged gyro then measures the bias
     use_zero_rate_update: bool = True
     rest_speed_m_s: float = 0.2
+    #: IMU rest: the low-passed gyro (0.5 s) and the gyro's departure from it below this, rad/s
+    rest_gyro_rad_s: float = math.radians(2.0)
+    #: ... the accelerometer's departure from its low-pass below this, m/s²
+    rest_acc_m_s2: float = 0.5
+    #: ... for at least this long, s (VQF's rest detection uses the same three numbers)
+    rest_min_s: float = 1.5
     #: floor on the zero-rate measurement std (engine vibration, wind), rad/s
     zero_rate_sigma_min_rad_s: float = math.radians(0.01)
     #: the first GPS course after a heading that came from the magnetometer alone replaces
@@ -188,8 +242,9 @@ class AhrsParams:
     #: time constant (s) of a low-pass of the specific force in the navigation frame
     #: (``C_nb f_b``, and the same low-pass of its prediction) before the gravity update,
     #: as VQF does: short accelerations that average out (a hand-held sensor shaken, a
-    #: vehicle without GPS) stop tilting the estimate.  0 (default): the block-averaged
-    #: accelerometer is used directly (vehicles with GPS acceleration compensation)
+    #: vehicle without GPS, a multirotor's braking that 1 Hz GPS resolves poorly) stop
+    #: tilting the estimate.  0 (default): the block-averaged accelerometer is used
+    #: directly (the candidate all-vehicle set, profile ``all-vehicles``, uses 2 s)
     acc_lowpass_s: float = 0.0
 
     def __post_init__(self):
@@ -243,6 +298,17 @@ class AhrsParams:
         p[P_ZARU_SIG_MIN] = self.zero_rate_sigma_min_rad_s
         p[P_COURSE_REALIGN] = float(self.course_realign)
         p[P_ACC_LP_TAU] = self.acc_lowpass_s
+        p[P_CV_ON] = float(self.course_check)
+        p[P_CV_TOL] = self.course_check_tol_rad
+        p[P_CV_SIGV] = self.gps_vel_sigma_m_s
+        p[P_CV_AMIN] = self.course_check_acc_m_s2
+        p[P_CV_BETA] = self.course_check_crab_rad
+        p[P_CV_NEVID] = self.course_check_evidence
+        p[P_CV_GAP] = self.course_check_gap_s
+        p[P_REST_GYR] = self.rest_gyro_rad_s
+        p[P_REST_ACC] = self.rest_acc_m_s2
+        p[P_REST_MIN_S] = self.rest_min_s
+        p[P_CV_MAG] = float(self.course_check_mag_agree)
         return p
 
 
@@ -253,6 +319,7 @@ def new_state() -> np.ndarray:
     s[S_T_FIX_PREV] = -np.inf
     s[S_T_MAG] = -np.inf
     s[S_T_COURSE] = -np.inf
+    cv_reset(s[S_CV : S_CV + CV_SIZE])
     return s
 
 
@@ -309,6 +376,8 @@ def vehicle_acceleration_n(s, p, t, C_nb, omega_b):
     """Vehicle acceleration in NED from the GPS velocity (0 when there is none or it is stale)."""
     a_n = np.zeros(3)
     mode = p[P_ACC_COMP]
+    if mode == 3.0:  # auto: the body-velocity model holds only for motion along body x
+        mode = 1.0 if moving_along_x(s) else 2.0
     if mode == 0.0 or t - s[S_T_FIX] > p[P_GPS_TIMEOUT] or not np.isfinite(s[S_VN_FIX]):
         return a_n
     have_prev = s[S_T_FIX] - s[S_T_FIX_PREV] < p[P_GPS_TIMEOUT]
@@ -404,10 +473,38 @@ def mag_innovation(s, p, t, C_nb, mag_b):
 
 
 @njit(cache=True)
+def imu_rest_update(s, p, gyr_b, acc_b, dt):
+    """Per IMU sample: how long the IMU has looked still (low-passed gyro small, gyro and
+    accelerometer close to their low-passes)."""
+    if s[S_RLP_INIT] == 0.0 or not (dt > 0.0) or not math.isfinite(dt):
+        s[S_RLP_G : S_RLP_G + 3] = gyr_b
+        s[S_RLP_A : S_RLP_A + 3] = acc_b
+        s[S_RLP_INIT] = 1.0
+        s[S_REST_S] = 0.0
+        return
+    a = 1.0 - math.exp(-dt / 0.5)
+    still = True
+    g2, dg2, da2 = 0.0, 0.0, 0.0
+    for i in range(3):
+        s[S_RLP_G + i] += a * (gyr_b[i] - s[S_RLP_G + i])
+        s[S_RLP_A + i] += a * (acc_b[i] - s[S_RLP_A + i])
+        g2 += s[S_RLP_G + i] ** 2
+        dg2 += (gyr_b[i] - s[S_RLP_G + i]) ** 2
+        da2 += (acc_b[i] - s[S_RLP_A + i]) ** 2
+    th = p[P_REST_GYR] ** 2
+    if g2 > th or dg2 > th or da2 > p[P_REST_ACC] ** 2:
+        still = False
+    s[S_REST_S] = s[S_REST_S] + dt if still else 0.0
+
+
+@njit(cache=True)
 def at_rest(s, p, t):
-    """GPS says the vehicle stands still: two recent consecutive fixes below the rest speed."""
-    if p[P_USE_ZARU] == 0.0 or t - s[S_T_FIX] > 1.5 or s[S_T_FIX] - s[S_T_FIX_PREV] > 1.5:
+    """The vehicle stands still: the IMU has looked still for ``rest_min_s``, and a recent
+    GPS, if there is one, shows two consecutive fixes below the rest speed."""
+    if p[P_USE_ZARU] == 0.0 or s[S_REST_S] < p[P_REST_MIN_S]:
         return False
+    if t - s[S_T_FIX] > 1.5 or s[S_T_FIX] - s[S_T_FIX_PREV] > 1.5:
+        return True  # no recent GPS: the IMU alone
     v, w = s[S_VN_FIX : S_VN_FIX + 3], s[S_VN_PREV : S_VN_PREV + 3]
     lim = p[P_REST_SPEED] ** 2
     return v[0] ** 2 + v[1] ** 2 + v[2] ** 2 < lim and w[0] ** 2 + w[1] ** 2 + w[2] ** 2 < lim
@@ -434,7 +531,34 @@ def end_block(s):
 
 @njit(cache=True)
 def course_ok(s, p, speed):
-    return p[P_USE_COURSE] > 0.0 and speed >= p[P_COURSE_MIN_SPEED]
+    """After :func:`core_gps_fix`: may this fix's course be used as a heading?  Fast
+    enough, and (``course_check``) the vehicle found moving along its body x axis."""
+    if p[P_USE_COURSE] == 0.0:
+        return False
+    if p[P_CV_ON] == 0.0:
+        return speed >= p[P_COURSE_MIN_SPEED]
+    err = math.nan
+    if s[S_YAW_OK] == YAW_FROM_MAG and p[P_CV_MAG] > 0.0:
+        q = s[S_Q : S_Q + 4]
+        psi = math.atan2(2.0 * (q[0] * q[3] + q[1] * q[2]), 1.0 - 2.0 * (q[2] ** 2 + q[3] ** 2))
+        err = math.atan2(s[S_VN_FIX + 1], s[S_VN_FIX]) - psi
+    return cv_fix(s[S_CV : S_CV + CV_SIZE], s[S_T_FIX], s[S_VN_FIX : S_VN_FIX + 3],
+                  s[S_T_FIX_PREV], s[S_VN_PREV : S_VN_PREV + 3], p[P_COURSE_MIN_SPEED],
+                  p[P_CV_TOL], p[P_CV_SIGV], p[P_CV_AMIN], p[P_CV_BETA], p[P_CV_NEVID],
+                  p[P_CV_GAP], err)
+
+
+@njit(cache=True)
+def course_accumulate(s, p, C_nb, acc_b, dt):
+    """Per IMU sample, for the course test: the vertical rotation and the specific force."""
+    omega = s[S_GYR : S_GYR + 3] - s[S_B : S_B + 3]
+    cv_accumulate(s[S_CV : S_CV + CV_SIZE], C_nb, acc_b, omega, dt)
+    imu_rest_update(s, p, s[S_GYR : S_GYR + 3], acc_b, dt)
+
+
+@njit(cache=True)
+def moving_along_x(s):
+    return s[S_CV + CV_VALID] > 0.0
 
 
 @njit(cache=True)
@@ -470,8 +594,18 @@ def course_realign(s, p):
     the heading came from the magnetometer only and the course is the better source."""
     if s[S_YAW_OK] == 0.0:
         return True
-    return (p[P_COURSE_REALIGN] > 0.0 and s[S_YAW_OK] == YAW_FROM_MAG
-            and p[P_SIG_COURSE] < p[P_SIG_MAG])
+    if not (p[P_COURSE_REALIGN] > 0.0 and s[S_YAW_OK] == YAW_FROM_MAG
+            and p[P_SIG_COURSE] < p[P_SIG_MAG]):
+        return False
+    if p[P_CV_ON] == 0.0:
+        return True
+    # with the course test on, a magnetometer heading that agrees with the course (within
+    # the test's crab tolerance) is filtered, not replaced: a crab of a few degrees
+    # (wind, sideslip) must not become the heading outright
+    q = s[S_Q : S_Q + 4]
+    psi = math.atan2(2.0 * (q[0] * q[3] + q[1] * q[2]), 1.0 - 2.0 * (q[2] ** 2 + q[3] ** 2))
+    d = math.atan2(s[S_VN_FIX + 1], s[S_VN_FIX]) - psi
+    return abs(math.atan2(math.sin(d), math.cos(d))) > p[P_CV_BETA]
 
 
 @njit(cache=True)
@@ -519,4 +653,19 @@ def stream_arrays(log):
 
 
 def counters(s) -> dict:
-    return {k: int(s[i]) for k, i in COUNTERS.items()}
+    from mponav.estimators.course_check import cv_counts
+
+    return {**{k: int(s[i]) for k, i in COUNTERS.items()}, **cv_counts(s[S_CV : S_CV + CV_SIZE])}
+
+
+def course_note(s, p, log) -> str | None:
+    """The note saying for how long the GPS course was used as a heading, and why not."""
+    if p[P_USE_COURSE] == 0.0 or log.gps is None or not len(log.gps) or p[P_CV_ON] == 0.0:
+        return None
+    c = counters(s)
+    note = (f"GPS course used as heading for {c['course_heading_s']:.0f} s of "
+            f"{log.duration:.0f} s (the course test found the vehicle moving along its "
+            f"body x axis on {c['course_check_along_x']} fixes, not on "
+            f"{c['course_check_not_along_x']}; course and gyro turned differently on "
+            f"{c['course_check_turn_mismatch']})")
+    return note

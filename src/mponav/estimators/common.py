@@ -35,43 +35,66 @@ def _log_date(meta):
 
 
 def _log_position(log):
-    for s in (log.gps, log.reference):
-        if s is not None and getattr(s, "lat", None) is not None and len(s.lat):
-            lat, lon = np.asarray(s.lat), np.asarray(s.lon)
-            ok = np.isfinite(lat) & np.isfinite(lon)
-            if ok.any():
-                i = int(np.flatnonzero(ok)[0])
-                alt = float(s.alt[i]) if s.alt is not None and np.isfinite(s.alt[i]) else 0.0
-                return float(lat[i]), float(lon[i]), alt
+    """First finite GPS fix ``(lat rad, lon rad, alt m)``, or None.  Only the GPS: the
+    reference (truth) never feeds an estimator, not even through the declination."""
+    s = log.gps
+    if s is not None and getattr(s, "lat", None) is not None and len(s.lat):
+        lat, lon = np.asarray(s.lat), np.asarray(s.lon)
+        ok = np.isfinite(lat) & np.isfinite(lon)
+        if ok.any():
+            i = int(np.flatnonzero(ok)[0])
+            alt = float(s.alt[i]) if s.alt is not None and np.isfinite(s.alt[i]) else 0.0
+            return float(lat[i]), float(lon[i]), alt
     return None
+
+
+def _meta_location(meta):
+    """``meta["location"]`` = ``{"lat_deg", "lon_deg"[, "alt_m"]}`` (the user's ``--location``)
+    as ``(lat rad, lon rad, alt m)``, or None when absent."""
+    loc = meta.get("location")
+    if loc is None:
+        return None
+    from mponav.errors import ConfigError
+
+    try:
+        lat, lon = float(loc["lat_deg"]), float(loc["lon_deg"])
+        alt = float(loc.get("alt_m") or 0.0)
+    except (TypeError, KeyError, ValueError, AttributeError):
+        raise ConfigError(f"location: expected {{'lat_deg', 'lon_deg'[, 'alt_m']}}, got {loc!r}") from None
+    if not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(alt)
+            and -90.0 <= lat <= 90.0 and -180.0 <= lon <= 360.0):
+        raise ConfigError(f"location: latitude/longitude out of range or not finite: {loc!r}")
+    return math.radians(lat), math.radians(lon), alt
 
 
 def resolve_declination(log) -> tuple[float, str]:
     """Declination (rad) for a log and a sentence saying where it came from.
 
-    Order: ``meta["declination_rad"]``; a magnetic reference (``meta["heading_reference"] ==
-    "magnetic"``, e.g. BROAD) → 0 on purpose; position and date → WMM; otherwise 0 and the
-    heading stays magnetic (never a silent default location)."""
+    Sensor/log data and user input only, never the reference (truth).  Order:
+    ``meta["declination_rad"]`` (log metadata, e.g. an autopilot's setting, or the user's
+    ``--declination``); the first GPS fix and the log's date → WMM; ``meta["location"]``
+    (the user's ``--location``) and the date → WMM; otherwise 0 and the heading stays
+    magnetic (never a silent default location)."""
     meta = log.meta
     if meta.get("declination_rad") is not None and math.isfinite(float(meta["declination_rad"])):
         d = float(meta["declination_rad"])
         return d, f"declination {math.degrees(d):+.2f}° from the log metadata"
-    if meta.get("heading_reference") == "magnetic":
-        return 0.0, "reference heading is magnetic: heading kept magnetic (no declination)"
-    pos, day = _log_position(log), _log_date(meta)
+    day = _log_date(meta)
+    pos, where = _log_position(log), "GPS position"
+    if pos is None:
+        pos, where = _meta_location(meta), "given location"
     if pos is not None and day is not None:
-        try:
-            from mponav.calibration.declination import declination
-        except ImportError:  # pragma: no cover - the calibration package is part of mponav
-            declination = None
-        if declination is not None:
-            d = float(declination(day, pos[0], pos[1], pos[2]))
-            return d, (
-                f"declination {math.degrees(d):+.2f}° from the geomagnetic model at "
-                f"{math.degrees(pos[0]):.4f}°, {math.degrees(pos[1]):.4f}° on {day.isoformat()}"
-            )
-    missing = "position" if pos is None else "date"
-    return 0.0, f"heading is magnetic: no {missing} in the log, so the declination is unknown"
+        from mponav.calibration.declination import declination
+
+        d = float(declination(day, pos[0], pos[1], pos[2]))
+        return d, (
+            f"declination {math.degrees(d):+.2f}° from the geomagnetic model at the {where} "
+            f"{math.degrees(pos[0]):.4f}°, {math.degrees(pos[1]):.4f}° on {day.isoformat()}"
+        )
+    missing = " or ".join(w for w, v in (("position", pos), ("date", day)) if v is None)
+    return 0.0, (f"heading is magnetic: no {missing} in the log, so the declination is unknown "
+                 "(give it with --declination DEG, or the place with --location LAT,LON "
+                 "and, if the log has no date, --date YYYY-MM-DD)")
 
 
 def stream_notes(log, params) -> list[str]:
@@ -85,8 +108,9 @@ def stream_notes(log, params) -> list[str]:
         notes.append("no GPS: no acceleration compensation of the gravity reference, no course aid")
     elif not log.gps.has_velocity:
         notes.append("GPS without velocity: no acceleration compensation, no course aid")
-    skipped = log.meta.get("skipped_samples") or {}
-    for k, v in skipped.items():
+    from mponav.log import sample_counts  # only well-formed counts (a hand-made meta may hold anything)
+
+    for k, v in sample_counts(log.meta.get("skipped_samples")).items():
         if v:
             notes.append(f"{v} non-finite {k} samples skipped")
     return notes
@@ -144,8 +168,8 @@ def calibrated_mag_sigma(params, log, mag_cal=None):
     params = params.replace(mag_heading_sigma_rad=CALIBRATED_MAG_SIGMA_RAD)
     return params, (f"calibrated magnetometer without course aid: magnetic heading σ lowered "
                     f"from {math.degrees(default):.0f}° to "
-                    f"{math.degrees(CALIBRATED_MAG_SIGMA_RAD):.0f}° (set "
-                    "mag_heading_sigma_rad to choose another)")
+                    f"{math.degrees(CALIBRATED_MAG_SIGMA_RAD):.0f}° (choose another with "
+                    "--param mag_heading_sigma_deg=... or mag_heading_sigma_rad=...)")
 
 
 def apply_mag_cal(log, mag_cal, *, declination_rad: float = float("nan")):

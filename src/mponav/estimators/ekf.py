@@ -106,6 +106,7 @@ def ekf_step(s, P, p, t, gyr, acc, mags, gps):
         ekf_init(s, P, p, t, gyr, acc, mags, gps)
         return
     dt, C = core.core_propagate(s, t, gyr)
+    core.course_accumulate(s, p, C, acc, dt)
     ekf_predict(P, C, dt, p)
     for i in range(gps.shape[0]):
         core.core_gps_fix(s, gps[i, 0], gps[i, 1:4], C)
@@ -206,6 +207,9 @@ class EkfAhrs:
             ekf_run_kernel(s, P, p, *arrays, k0, k1, q_out, b_out, pd_out)
         runtime = time.perf_counter() - t0
         self.state, self.P, self._p = s, P, p
+        cn = core.course_note(s, p, log)
+        if cn:
+            notes = [*notes, cn]
         return Estimate(
             "ekf", t, q_out, runtime,
             extra={"gyro_bias_b": b_out, "P_diag": pd_out},
@@ -266,6 +270,7 @@ def ekf_reference_run(log, params: AhrsParams | None = None) -> np.ndarray:
             out[k] = s[0:4]
             continue
         dt, C = core.core_propagate.py_func(s, t[k], gyr[k])
+        core.course_accumulate.py_func(s, p, C, acc[k], dt)
         Phi = np.eye(6)
         Phi[0:3, 3:6] = -C * dt
         Qd = np.zeros((6, 6))

@@ -251,6 +251,7 @@ def mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps):
         mpo_init(s, gs, p, mp, t, gyr, acc, mags, gps)
         return
     dt, C = core.core_propagate(s, t, gyr)
+    core.course_accumulate(s, p, C, acc, dt)
     for i in range(gps.shape[0]):
         core.core_gps_fix(s, gps[i, 0], gps[i, 1:4], C)
         active = core.course_ok(s, p, gps[i, 5])
@@ -510,8 +511,9 @@ class MpoAhrs:
                 if k < k1:
                     self._update_gain(params)
         runtime = time.perf_counter() - t0
+        cn = core.course_note(self.state, self._p, log)
         info = {
-            "notes": notes,
+            "notes": [*notes, cn] if cn else notes,
             "counts": core.counters(self.state),
             "gain_recomputations": int(self.gain_state[G_N_RECOMPUTE]),
             "gain_seconds": self.gain_seconds,

@@ -30,7 +30,8 @@ sample, and the conversions are tested (``tests/test_peers.py``) on that and on 
 trial.  Heading is magnetic in every library; when the log's declination is known
 (:func:`~mponav.estimators.common.resolve_declination`, the same rule the EKF uses) the
 estimate is rotated about the NED vertical by it, so every method is compared as true
-heading (BROAD: magnetic reference, declination 0 on purpose).
+heading (BROAD: no position or date, so the declination is 0 and the heading magnetic, like
+its reference; the reference itself is never read).
 """
 
 from __future__ import annotations
@@ -178,11 +179,14 @@ class _Peer:
     DEFAULTS: dict = {}
 
     def __init__(self, **settings):
+        # use_mag is mponav's, not the library's: False runs the 6-D variant, so a peer
+        # gets the same sensors as an mponav method that leaves the magnetometer out
+        self.use_mag = bool(settings.pop("use_mag", True))
         unknown = set(settings) - set(self.DEFAULTS)
         if unknown:
             raise ConfigError(
                 f"{self.name}: unknown setting(s) {', '.join(sorted(unknown))} "
-                f"(settings: {', '.join(self.DEFAULTS) or 'none'})"
+                f"(settings: use_mag, {', '.join(self.DEFAULTS) or 'none'})"
             )
         self.settings = {**self.DEFAULTS, **settings}
 
@@ -194,13 +198,14 @@ class _Peer:
         raise NotImplementedError
 
     def run(self, log, *, progress=False, mag_cal=None) -> Estimate:
-        x = peer_inputs(log, mag_cal)
+        x = peer_inputs(log, mag_cal, use_mag=self.use_mag)
         t0 = time.perf_counter()
         q_lib = self._estimate(x, progress)
         runtime = time.perf_counter() - t0
         q = q_normalize(q_nb_from_peer(q_lib, self.frame, x.declination_rad))
         return Estimate(self.name, x.t, q, runtime,
-                        info={"notes": x.notes, "settings": dict(self.settings),
+                        info={"notes": x.notes,
+                              "settings": {**self.settings, "use_mag": self.use_mag},
                               "library_frame": self.frame})
 
 

@@ -8,8 +8,8 @@ Datasets (found in the data directory, :func:`mponav.io.datadir.data_dir`):
     ``q_err = q_est ⊗ q_ref⁻¹`` in the earth frame; total, heading and inclination RMSE
     (:func:`~mponav.evaluation.metrics.broad_metrics`) over the movement samples, NaN
     reference samples skipped, no alignment to the reference, nothing skipped at the start
-    (each filter initialises itself from the first samples).  The EKF and the MPO run with
-    :data:`BROAD_PARAMS` (one set for all trials); the peers at their own defaults.
+    (each filter initialises itself from the first samples).  The peers run at their own
+    defaults.
 ``flight``
     The ANSFL quadrotor session (Xsens DOT1 + DJI AirData, GNSS decimated to 1 Hz),
     against the DJI autopilot's attitude (a reference estimator, not ground truth).
@@ -22,6 +22,13 @@ samples inside the estimate's span); for the flight also the yaw error after rem
 constant offset (the circular mean of the yaw error over the whole session: the DOT's
 undocumented mounting offset), and the offset itself.
 
+Parameters: ``mponav bench`` runs every method with the profile chosen with ``--profile``
+(:mod:`mponav.profiles`; default ``auto`` = the documented defaults, one set for every
+dataset) and ``--param``/``--params``; ``--profile broad`` / ``multirotor`` / ``car`` give
+the per-dataset sets (:data:`BROAD_PARAMS`, :data:`FLIGHT_PARAMS`, :data:`CAR_PARAMS`), each
+tuned on its own dataset: in-sample there, which the output says.  The library's
+:func:`run_bench` keeps its old default, ``profile=DATASET`` (the dataset's own profile).
+
 Timing: ``runtime_s`` is each estimator's own run time (the library call or the kernel
 loop, not reading the file); the first EKF/MPO run in a fresh environment also compiles
 the numba kernels (cached afterwards).
@@ -29,6 +36,7 @@ the numba kernels (cached afterwards).
 Results (:func:`run_bench`) are a JSON-ready dict::
 
     {"dataset", "data_dir", "protocol", "methods", "params": {method: settings},
+     "profile": {"name", "reason", "tuned_on", "in_sample", "overrides", "methods"},
      "trials": {trial name: {method: metrics}}, "mean": {method: {metric: mean}},
      "runtime_s": {method: total}, "samples": total IMU samples, "notes": [...]}
 """
@@ -44,110 +52,44 @@ from pathlib import Path
 import numpy as np
 
 from mponav.errors import ConfigError, LogFormatError, MponavError
+from mponav.profiles import (
+    BROAD_PARAMS,
+    BROAD_TUNING,
+    CAR_PARAMS,
+    DATASET_PROFILES,
+    FLIGHT_PARAMS,
+)
+from mponav.profiles import PROFILES as _NAMED_PROFILES
 
 __all__ = [
     "BENCH_DATASETS",
     "BROAD_PARAMS",
     "BROAD_TUNING",
     "CAR_PARAMS",
+    "DATASET",
     "FLIGHT_PARAMS",
     "PROFILES",
     "bench_items",
+    "bench_selection",
     "broad_trial_number",
     "evaluate",
     "format_bench",
     "make_bench_estimators",
     "parse_trials",
+    "profile_lines",
     "run_bench",
 ]
 
 BENCH_DATASETS = ("broad", "flight", "car")
 DEFAULT_METHODS = ("ekf", "mpo", "vqf", "vqf-offline", "fusion", "madgwick")
 
-#: EKF/MPO parameters for every BROAD trial (no per-trial tuning); see :data:`BROAD_TUNING`.
-#: BROAD is a hand-held IMU indoors with no GPS and a calibrated magnetometer: what matters
-#: are the gravity and magnetometer noise and the magnetic disturbance checks.  The same
-#: set for both methods (one noise model); the global defaults (car/flight) are untouched.
-_BROAD_AHRS = {
-    # no inflation of the gravity σ by the ‖f‖ mismatch: hand-held translation back and forth
-    # averages out, and the inflation let the tilt drift for seconds at a time
-    "acc_norm_adapt": 0.0,
-    # the specific force low-passed in NED over 2 s before the gravity update (VQF's
-    # approach): the hand's accelerations average out (step 6 of BROAD_TUNING)
-    "acc_lowpass_s": 2.0,
-    "acc_sigma_m_s2": 0.2,
-    # a calibrated magnetometer indoors: a tighter heading σ than the uncalibrated vehicle's 20°
-    "mag_heading_sigma_rad": math.radians(10.0),
-    # disturbance checks tight enough to catch a magnet near the IMU (trials 28-35)
-    "mag_norm_tol": 0.05,
-    "mag_dip_tol_rad": math.radians(3.0),
-    # a steadier gyro bias (a tenth of the vehicle default, 0.0014 °/s/√s)
-    "gyro_bias_rw_rad_s_sqrt_s": math.radians(0.007) / math.sqrt(100.0) * 2.0 * 0.1,
-}
-BROAD_PARAMS: dict[str, dict] = {"ekf": dict(_BROAD_AHRS), "mpo": dict(_BROAD_AHRS)}
+# The profiles live in mponav.profiles (one home for parameters); the old names stay here.
+# PROFILES here is {dataset: {method: overrides}}: the profile each dataset was tuned with.
+PROFILES: dict[str, dict[str, dict]] = {
+    ds: _NAMED_PROFILES[name].overrides for ds, name in DATASET_PROFILES.items()}
 
-#: How :data:`BROAD_PARAMS` was chosen (mean over the 14 shared trials of the total /
-#: heading / inclination RMSE, degrees; the EKF unless marked MPO).
-BROAD_TUNING = """
-Search on the 14 shared BROAD trials (all of them: there is no held-out set, so these
-figures are in-sample), mean total RMSE, BROAD protocol:
-1. one parameter at a time from the defaults (EKF defaults: 7.35 / 6.51 / 3.35; MPO 7.76):
-   mag σ 1/2/5/10° → 8.73/8.06/7.66/7.48; acc σ 0.1/1/3 m/s² → 7.34/7.57/7.83;
-   acc_norm_adapt 0/10 → 5.52/7.39; bias RW ×0.1/×10 → 6.90/10.04;
-   mag tolerances (norm, dip) 0.10/5°, 0.05/3°, 0.5/30° → 6.55/5.71/9.49.
-2. grid over acc_norm_adapt {0, 1} × acc σ {0.3, 1, 3} × tolerances {0.05/3°, 0.03/2°}
-   × bias RW {×1, ×0.1} (24 sets): best 4.43 / 3.33 / 2.61 at adapt 0, σ 0.3,
-   0.05/3°, ×0.1 (next 4.60, 4.61).
-3. around it: mag σ 5/7/10/14/40° → 4.31/4.19/4.17/4.24/5.48; bias RW ×0.01 4.42;
-   acc σ 0.5 4.42; tolerances 0.07/4° 4.68; every accelerometer sample 4.45;
-   gravity gate χ² 4/100 → 4.93/4.46.  Chosen: mag σ 10° → EKF 4.17 / 3.05 / 2.61.
-4. no gain left in the other knobs (EKF, from the chosen set): gyro ARW ×0.1/×0.3/×3/×10
-   → 6.13/5.44/5.33/10.48; tolerances 0.05/6°, 0.05/10°, 0.03/10°, 0.10/3° →
-   4.37/4.68/4.22/4.66; heading gate χ² 9/off → 4.19/4.17; 500 samples to learn the field
-   reference 4.165; g = 9.81 4.173.  The EKF loses to VQF on fast motion (trials 08, 15,
-   21: half the gravity updates gated, the field often flagged disturbed) and on 28.
-5. the MPO on the same sets: defaults 7.76, step-2 best 5.34, mag σ 5/10° → 5.29/5.18,
-   gravity gate χ² 100 → 5.07 (not taken: one noise model for both methods).
-6. after the navigation-frame low-pass of the specific force was added to the shared core
-   (``acc_lowpass_s``), from the step-3 set (EKF 4.17 / 3.05 / 2.61, MPO 5.18 / 4.01 / 3.00):
-   EKF τ 0.5/1/2/3 s → 3.02/2.58/2.53/2.62; at τ 1 s acc σ 0.1/1.0 → 2.78/3.09;
-   τ 2 s acc σ 0.2 → 2.49 / 2.09 / 1.27, τ 3 s σ 0.2 → 2.53; τ 2 s acc_norm_adapt 1 → 2.72.
-   MPO τ 1/2/3 s → 2.91/2.76/2.82; τ 2 s σ 0.2 → 2.71 / 2.29 / 1.29, τ 3 s σ 0.2 → 2.73.
-   Chosen for both: τ 2 s, acc σ 0.2 m/s².
-7. a held-out check of step 6 (2-fold: choose τ ∈ {1, 2, 3} s × σ ∈ {0.2, 0.3} on the odd
-   trials, score the even ones, and the other way round): EKF held-out 2.55 / 2.56 (mean
-   2.55; in-sample 2.49), MPO 2.50 / 3.02 (mean 2.76; in-sample 2.71).  The earlier steps
-   (the magnetometer σ and disturbance tolerances) were chosen on all 14 trials.
-"""
-
-#: ANSFL quadrotor: a multirotor's accelerometer sees thrust, so the vehicle acceleration
-#: comes from differences of the GPS velocity (the body-velocity model suits cars/aircraft).
-#: The 2 s navigation-frame low-pass of the specific force (as for BROAD) takes the
-#: quadrotor's braking and accelerating, which 1 Hz GPS differences resolve poorly, out of
-#: the tilt: EKF pitch MAE 7.81° → 3.53° (roll 0.72° → 0.76°), MPO 5.77° → 3.66°.
-FLIGHT_PARAMS: dict[str, dict] = {
-    "ekf": {"acc_compensation": "gps-difference", "acc_lowpass_s": 2.0},
-    "mpo": {"acc_compensation": "gps-difference", "acc_lowpass_s": 2.0},
-    # a multirotor's velocity is not along its body x axis: no GPS course heading
-    "ins-ekf": {"course_aid": False}, "ins-mpo": {"course_aid": False},
-}
-
-#: comma2k19: the simulated-car defaults plus
-#: * the 2 s low-pass of the specific force (a phone on a windshield vibrates more than the
-#:   simulated IMU): EKF roll MAE 0.38° → 0.24°, MPO roll 0.72° → 0.54°; on the simulated
-#:   car it costs pitch (0.27° → 0.35°), so it is not a global default;
-#: * no magnetometer: the car body disturbs it (a magnetometer-only heading is 60° off
-#:   true heading here, see the peers), so the heading comes from the GPS course and the
-#:   gyro, as the dataset's README says: EKF yaw MAE 2.52° → 1.05°, MPO 2.06° → 0.97°.
-_CAR_AHRS = {"acc_lowpass_s": 2.0, "use_mag": False}
-CAR_PARAMS: dict[str, dict] = {"ekf": dict(_CAR_AHRS), "mpo": dict(_CAR_AHRS),
-                               # the INS filters: the same reason for leaving out the magnetometer
-                               "ins-ekf": {"use_mag": False}, "ins-mpo": {"use_mag": False}}
-
-PROFILES = {"broad": BROAD_PARAMS, "flight": FLIGHT_PARAMS, "car": CAR_PARAMS}
-for _profile in PROFILES.values():  # the paper's fixed-design MPO runs on the MPO's noise model
-    if "mpo" in _profile:
-        _profile["mpo-paper"] = dict(_profile["mpo"])
+#: ``run_bench(profile=DATASET)``: the profile the dataset was tuned with (in-sample)
+DATASET = "dataset"
 
 PROTOCOLS = {
     "broad": "BROAD: q_err = q_est * q_ref^-1 (earth frame); total/heading/inclination RMSE over "
@@ -258,8 +200,11 @@ def _read(path: Path, opts: dict):
 
 # ---- methods -----------------------------------------------------------------------------
 
-def make_bench_estimators(dataset: str, methods: Sequence[str]) -> dict:
-    """Estimator instances with the dataset's profile (:data:`PROFILES`) applied."""
+def make_bench_estimators(dataset: str, methods: Sequence[str],
+                          params: dict[str, dict] | None = None) -> dict:
+    """Estimator instances: ``params`` ``{method: keyword arguments}`` (from
+    :func:`mponav.profiles.select_params`), or without it the dataset's profile
+    (:data:`PROFILES`)."""
     from mponav.estimators import METHODS, available_methods, make_estimator
 
     out = {}
@@ -267,8 +212,65 @@ def make_bench_estimators(dataset: str, methods: Sequence[str]) -> dict:
         if name not in METHODS:
             raise ConfigError(
                 f"unknown method {name!r}; available: {', '.join(available_methods())}")
-        out[name] = make_estimator(name, **PROFILES[dataset].get(name, {}))
+        kw = PROFILES[dataset].get(name, {}) if params is None else params.get(name, {})
+        out[name] = make_estimator(name, **kw)
     return out
+
+
+def bench_selection(dataset: str, methods: Sequence[str], profile: str | None = DATASET,
+                    params=(), params_file=None):
+    """The :class:`mponav.profiles.Selection` a bench run uses: ``profile`` a name, ``auto``,
+    None (the params file's, else auto) or :data:`DATASET` (the dataset's own profile)."""
+    from mponav.profiles import select_params
+
+    if dataset not in BENCH_DATASETS:
+        raise ConfigError(
+            f"unknown benchmark dataset {dataset!r} (known: {', '.join(BENCH_DATASETS)})")
+    if profile == DATASET:
+        profile = DATASET_PROFILES[dataset]
+    return select_params(methods, profile, params, params_file)
+
+
+def _profile_report(dataset: str, sel) -> dict:
+    """Which profile each method ran with and whether it was tuned on this dataset."""
+    p = sel.profile
+    tuned = [m for m in sel.methods if p.for_method(m)]
+    return {"name": p.name, "reason": sel.reason, "tuned_on": p.tuned_on,
+            "in_sample": p.in_sample(dataset), "methods": tuned,
+            "overrides": {m: dict(v) for m, v in sel.user.items() if v}, "notes": list(sel.notes),
+            "summary": sel.summary()}
+
+
+def profile_lines(res: dict) -> list[str]:
+    """The lines saying which parameters each method ran with (for :func:`format_bench`)."""
+    from mponav.profiles import format_value, unit_of
+
+    pr = res.get("profile")
+    if not pr:
+        return []
+    methods = res["methods"]
+    tuned = [m for m in methods if m in pr["methods"]]
+    rest = [m for m in methods if m not in tuned]
+
+    def defaults(ms):
+        return f"{', '.join(ms)} at {'its' if len(ms) == 1 else 'their'} own defaults"
+
+    if not tuned:
+        why = "nothing tuned on this data" if pr["name"] == "default" else "it sets none of them"
+        head = f"profile {pr['name']} ({why}): {defaults(methods)}"
+    else:
+        how = ("tuned on these trials (in-sample)" if pr["in_sample"]
+               else f"not tuned on these trials (out-of-sample; tuned on {pr['tuned_on']})")
+        head = f"profile {pr['name']} for {', '.join(tuned)}: {how}"
+        if rest:
+            head += f"; {defaults(rest)}"
+    lines = [head]
+    over = {m: v for m, v in pr.get("overrides", {}).items() if v}
+    if over:
+        lines.append("parameter overrides: " + "; ".join(
+            f"{m}: " + ", ".join(f"{k}={format_value(v, unit_of(k))}" for k, v in kv.items())
+            for m, kv in over.items()))
+    return lines
 
 
 def _yaw_offset_removed(est, ref) -> dict:
@@ -336,15 +338,22 @@ def _flat(dataset: str, r: dict) -> dict:
 def run_bench(dataset: str, *, data=None, methods: Sequence[str] = DEFAULT_METHODS,
               trials: Sequence[int] | None = None,
               progress: Callable[[int, int, str], None] | None = None,
-              on_note: Callable[[str], None] | None = None) -> dict:
+              on_note: Callable[[str], None] | None = None,
+              profile: str | None = DATASET, params=(), params_file=None,
+              selection=None) -> dict:
     """Run ``methods`` on every trial of ``dataset`` (see the module docstring).
 
     ``progress(done, total, label)`` is called before and after each run; ``on_note``
-    receives each note once (reader notes of the first trial, estimator notes)."""
+    receives each note once (reader notes of the first trial, estimator notes).
+    Parameters: ``profile`` (a name, ``auto``, or :data:`DATASET`: the dataset's own
+    profile, the default here), ``params`` (``KEY=VALUE`` entries) and ``params_file``
+    (TOML), see :func:`bench_selection`; or a ready ``selection``."""
     from mponav.io.datadir import data_dir
 
+    sel = selection if selection is not None else bench_selection(
+        dataset, methods, profile, params, params_file)
     items = bench_items(dataset, data, trials)
-    estimators = make_bench_estimators(dataset, methods)
+    estimators = make_bench_estimators(dataset, methods, sel.params)
     total = len(items) * len(estimators)
     done = 0
     said: set[str] = set()
@@ -395,7 +404,9 @@ def run_bench(dataset: str, *, data=None, methods: Sequence[str] = DEFAULT_METHO
         "protocol": PROTOCOLS[dataset],
         "credit": DATASETS[key]["credit"],
         "methods": list(estimators),
-        "params": {name: _settings(dataset, name, e) for name, e in estimators.items()},
+        "params": {name: _settings(name, e, sel.params.get(name, {}))
+                   for name, e in estimators.items()},
+        "profile": _profile_report(dataset, sel),
         "trials": results,
         "mean": mean,
         "runtime_s": runtime,
@@ -404,13 +415,13 @@ def run_bench(dataset: str, *, data=None, methods: Sequence[str] = DEFAULT_METHO
     }
 
 
-def _settings(dataset: str, name: str, estimator) -> dict:
+def _settings(name: str, estimator, applied: dict) -> dict:
     """The settings a method ran with, for the JSON: a peer's settings (None = the
-    library's default), or the EKF/MPO profile of the dataset (everything else at the
-    documented defaults of :class:`~mponav.estimators.ahrs_core.AhrsParams`)."""
+    library's default), or the parameters set by the profile and the user (everything else
+    at the documented defaults, ``mponav params --method NAME``)."""
     if hasattr(estimator, "settings"):
         return {k: v for k, v in estimator.settings.items() if v is not None}
-    return dict(PROFILES[dataset].get(name, {}))
+    return dict(applied)
 
 
 # ---- text report -------------------------------------------------------------------------
@@ -424,7 +435,7 @@ def format_bench(res: dict) -> str:
     ds = res["dataset"]
     methods = res["methods"]
     lines = [(f"mponav bench {ds}: {len(res['trials'])} trial(s), {res['samples']} IMU samples, "
-              f"data {res['data_dir']}"), f"protocol: {res['protocol']}", ""]
+              f"data {res['data_dir']}"), f"protocol: {res['protocol']}", *profile_lines(res), ""]
     nw = max([6] + [len(m) for m in methods])
     if ds == "broad":
         cols = ("total", "heading", "inclination")

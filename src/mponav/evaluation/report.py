@@ -57,8 +57,11 @@ def stream_notes(log) -> list[str]:
 
 
 def skipped_notes(log) -> list[str]:
-    """One line per stream that had non-finite samples removed by the reader."""
-    skipped = log.meta.get("skipped_samples") or {}
+    """One line per stream that had non-finite samples removed by the reader (a value that
+    is not a count, e.g. from a hand-made ``meta``, is not reported as one)."""
+    from mponav.log import sample_counts
+
+    skipped = sample_counts(log.meta.get("skipped_samples"))
     out = []
     for name, n in skipped.items():
         if n:

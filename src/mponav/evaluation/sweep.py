@@ -1,9 +1,11 @@
 """Horizon / basis-size sweep of the MPO (the paper's Table 4) beside the EKF on one log.
 
 For every prediction horizon Tp and number of Kautz functions N the MPO runs on the same
-log with everything else at its defaults; each row gives the mean and standard deviation of
-the absolute roll, pitch and yaw error (degrees), the computation time per IMU sample
-(µs, whole run including the gain recomputations) and how often the gain was recomputed.
+log with everything else at its defaults (or at ``params``: a profile and the user's
+overrides, :func:`mponav.profiles.select_params`; the sweep's own Tp and N win); each row
+gives the mean and standard deviation of the absolute roll, pitch and yaw error (degrees),
+the computation time per IMU sample (µs, whole run including the gain recomputations) and
+how often the gain was recomputed.
 """
 
 from __future__ import annotations
@@ -35,12 +37,18 @@ def _row(est, ref, skip_s: float) -> dict:
 
 def run_sweep(log, horizons: Sequence[float], terms: Sequence[int], *, method: str = "mpo",
               baseline: str | None = "ekf", mag_cal=None, skip_s: float = 0.0,
-              on_run: Callable[[str], None] | None = None) -> dict:
+              on_run: Callable[[str], None] | None = None,
+              params: dict[str, dict] | None = None) -> dict:
     """Run ``method`` for every (Tp, N) and ``baseline`` once; returns the report dict
     ``{"log", "method", "baseline", "rows": [{"horizon_s", "n_terms", <angle stats>, ...}],
-    "baseline_row"}``.  ``on_run(label)`` is called after each run (for a progress bar)."""
+    "baseline_row"}``.  ``on_run(label)`` is called after each run (for a progress bar).
+    ``params``: ``{method: keyword arguments}`` for ``method`` and ``baseline``."""
     from mponav.estimators import make_estimator
 
+    params = params or {}
+    kw = {name: {k: v for k, v in params.get(name, {}).items()
+                 if not (name == method and k in ("horizon_s", "n_terms"))}
+          for name in [method] + ([baseline] if baseline else [])}
     if log.reference is None:
         raise MissingStreamError("the log has no reference attitude: nothing to sweep against")
     horizons = [float(h) for h in horizons]
@@ -56,11 +64,11 @@ def run_sweep(log, horizons: Sequence[float], terms: Sequence[int], *, method: s
     for name in [method] + ([baseline] if baseline else []):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            make_estimator(name).run(warm, mag_cal=mag_cal)
+            make_estimator(name, **kw[name]).run(warm, mag_cal=mag_cal)
     rows, warned = [], {}
     for h in horizons:
         for n in terms:
-            est = make_estimator(method, horizon_s=h, n_terms=n)
+            est = make_estimator(method, **kw[method], horizon_s=h, n_terms=n)
             t0 = time.perf_counter()
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
@@ -77,9 +85,9 @@ def run_sweep(log, horizons: Sequence[float], terms: Sequence[int], *, method: s
                 on_run(f"{method} Tp={h:g} N={n}")
     report = {"log": log.name, "samples": len(log.imu), "method": method, "rows": rows,
               "skip_s": skip_s, "baseline": baseline, "baseline_row": None,
-              "warnings": warned}
+              "warnings": warned, "params": kw}
     if baseline:
-        out = make_estimator(baseline).run(log, mag_cal=mag_cal)
+        out = make_estimator(baseline, **kw[baseline]).run(log, mag_cal=mag_cal)
         report["baseline_row"] = _row(out, log.reference, skip_s)
         if on_run:
             on_run(baseline)

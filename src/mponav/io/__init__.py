@@ -10,6 +10,9 @@ format; :func:`convert` does both.  Formats (:data:`FORMATS`), by name:
 ``ansfl``       ANSFL quadrotor session: Xsens DOT CSV + DJI AirData CSV (option ``dot=1``)
 ``comma2k19``   comma2k19 segment folder
 ``ulog``        PX4 ULog ``.ulg``
+``ardupilot``   ArduPilot DataFlash ``.bin`` (read with pymavlink)
+``rosbag``      ROS 1 bag ``.bag`` (sensor_msgs/Imu + NavSatFix; needs the ``ros`` extra)
+``neu-csv``     NEU EECE 5554 car CSV (interleaved VN-100 IMU rows and GPS rows)
 ``xio-csv``     x-io Technologies CSV (``Time (s)``, ``Gyroscope X (deg/s)``, ...)
 ``generic-csv`` any CSV, with ``columns=``, ``units=`` and ``frame=`` (never detected)
 ==============  ===============================================================================
@@ -62,6 +65,12 @@ FORMATS: dict[str, FormatInfo] = {
         FormatInfo("comma2k19", "comma2k19", "read_comma2k19", "looks_comma2k19", "comma2k19 segment folder"),
         FormatInfo("broad", "broad", "read_broad", "looks_broad", "BROAD trial (.mat or .hdf5)"),
         FormatInfo("ulog", "ulog", "read_ulog", "looks_ulog", "PX4 ULog (.ulg)"),
+        FormatInfo("ardupilot", "ardupilot", "read_ardupilot", "looks_ardupilot",
+                   "ArduPilot DataFlash log (.bin)"),
+        FormatInfo("rosbag", "rosbag", "read_rosbag", "looks_rosbag",
+                   "ROS 1 bag (.bag) with sensor_msgs/Imu and NavSatFix topics"),
+        FormatInfo("neu-csv", "neu_csv", "read_neu_csv", "looks_neu_csv",
+                   "NEU EECE 5554 car CSV (VN-100 IMU rows + GPS rows)"),
         FormatInfo("xio-csv", "xio_csv", "read_xio_csv", "looks_xio_csv", "x-io Technologies CSV"),
         FormatInfo("ansfl", "ansfl", "read_ansfl", "looks_ansfl",
                    "ANSFL quadrotor session folder (Xsens DOT CSV + DJI AirData CSV)"),

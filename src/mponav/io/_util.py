@@ -119,6 +119,21 @@ def read_numeric_csv(path, delimiter: str = ",") -> tuple[list[str], np.ndarray]
     return names, np.array(rows, dtype=float)
 
 
+def data_line_numbers(path) -> list[int]:
+    """1-based file line of each data row of a CSV that :func:`read_numeric_csv` reads (the
+    rows after the header that are neither blank nor ``#`` comments), to name a row in a message."""
+    path = Path(path)
+    h_index, _ = _header_line(path)
+    out = []
+    with open(path, encoding="utf-8-sig", errors="replace") as fh:
+        for lineno, line in enumerate(fh, start=1):
+            if lineno > h_index + 1:
+                s = line.strip()
+                if s and not s.startswith("#"):
+                    out.append(lineno)
+    return out
+
+
 def require_columns(path, names: list[str], wanted, what: str = "") -> list[int]:
     """Indices of ``wanted`` in ``names``; a missing one raises naming it, what was found and the closest."""
     idx = []
@@ -272,8 +287,12 @@ def json_safe(obj):
 
 
 def add_note(meta: dict, note: str) -> None:
-    """Append ``note`` to ``meta['notes']`` once."""
-    notes = meta.setdefault("notes", [])
+    """Append ``note`` to ``meta['notes']`` once (a single-string ``notes`` becomes a list)."""
+    notes = meta.get("notes")
+    if not isinstance(notes, list):
+        from mponav.log import _as_note_list
+
+        notes = meta["notes"] = _as_note_list(notes)
     if note not in notes:
         notes.append(note)
 

@@ -15,15 +15,49 @@ The first DOT record is all zeros (uninitialised) and is dropped, as are non-fin
 
 Clock.  DOT row ``i`` lies at AirData time ``t = i / 120 + offset`` (``clock="index"``;
 ``clock="device"`` uses ``SampleTimeFine`` instead).  ``clock_offset=None`` finds the offset
-from the data (:func:`estimate_clock_offset`: the DOT's fused roll/pitch against DJI
-roll/pitch); every stream is on the AirData clock, and GPS/reference are cut to the IMU span.
+from sensor data only (``offset_signal="velocity"``, the default; never from the DJI attitude,
+which is the reference): the DOT accelerometer, rotated into the local level frame by the
+DOT's *own* fused orientation (``Euler_X/Y/Z``, the DOT's data), gives the horizontal
+specific force, which for any vehicle equals the horizontal acceleration (gravity is
+vertical); its 0.1 s means are cross-correlated (coarse-to-fine,
+:func:`estimate_clock_offset`) with the finite differences of the AirData north/east
+velocity (``xSpeed``/``ySpeed``, 10 Hz; differentiated positions without them).  A constant
+heading rotation between the two (declination, a DOT without magnetometer) is estimated at
+the first peak and removed before a second search.  Only AirData time, position, altitude
+and speed columns are read for it.  Measured on the shared session: DOT1 180.346 s
+(correlation 0.90; thirds of the session alone 180.338/180.346/180.346 s; heading rotation
++5.0°, the declination); DOT2, DOT4, DOT7, each less its ``SampleTimeFine`` start difference
+from DOT1 (−66.7, −41.7, −50.0 ms), give 180.346, 180.346, 180.346 s (correlation
+0.89-0.90).  The former estimate from the DJI attitude (DOT gyro against DJI body rates)
+gave 180.454 s (data README 180.492 s): 0.108 s later.  The difference lies inside the
+AirData log: the DJI roll/pitch/heading columns lag its own velocity columns by 0.104 s
+(DJI tilt-implied acceleration against the differentiated DJI velocity, correlation 0.78),
+while positions and velocities agree (0.003 s).  So the sensor-only offset puts the IMU on
+the clock of the GNSS data the estimators fuse (the INS-EKF velocity error against the
+10 Hz GPS is smallest near it: 0.12 m/s at 180.35-180.38 s, 0.16 m/s at 180.454 s), and
+the reference attitude is moved onto that clock for scoring only (``reference_latency_s``,
+below).  ``offset_signal="rate"``
+(DOT gyro against DJI body rates) and ``"attitude"`` (DOT fused roll/pitch against DJI
+roll/pitch) read the reference: a user's explicit choice, never the default.
+``clock_offset=`` gives the offset explicitly.  Every stream is on the AirData clock, and
+GPS/reference are cut to the IMU span.
+
+Reference latency (scoring side only; no estimator sees it).  ``reference_latency_s=None``
+estimates the lag of the DJI attitude columns behind the AirData velocity from the AirData
+alone (the horizontal acceleration a multirotor's tilt implies, ``g·tan(tilt)`` along the
+tilt direction, against the differentiated velocity; search ±1 s) and samples the reference
+attitude that much later, on the unchanged AirData times (reference positions/velocities are
+GPS and keep their times).  Below :data:`MIN_OFFSET_CORRELATION` no correction is made (a
+note says so); ``reference_latency_s=0`` switches it off, a number fixes it.
 
 AirData (10 Hz): GPS = latitude/longitude (deg → rad), ``altitude_above_seaLevel`` (MSL,
 *not* ellipsoidal: noted in meta), velocity NED from ``xSpeed/ySpeed/zSpeed`` (north, east,
 down; m/s in this export, mph/km/h converted by the unit in the header; checked against
 differentiated positions: correlation 0.999/0.999/0.93), decimated to ``gps_rate_hz``
 (1 Hz by default).  Reference = DJI ``roll``, ``pitch``, ``compass_heading`` (z-y-x, true
-heading): the DJI autopilot's own estimate, not ground truth.
+heading): the DJI autopilot's own estimate, not ground truth; without those columns the log
+has no reference.  Nothing the estimators read (IMU, magnetometer, GPS, clock, declination,
+meta) comes from those columns.
 """
 
 from __future__ import annotations
@@ -38,9 +72,17 @@ import numpy as np
 from mponav.errors import LogFormatError
 from mponav.io import _util
 from mponav.log import GpsStream, ImuStream, MagStream, ReferenceStream, SensorLog, sanitize
-from mponav.rotation import q_conjugate, q_multiply, q_wxyz_from_euler, rotvec_from_q
+from mponav.rotation import C_nb_from_euler, q_conjugate, q_multiply, q_wxyz_from_euler, rotvec_from_q
 
-__all__ = ["estimate_clock_offset", "looks_ansfl", "read_airdata", "read_ansfl", "read_dot_csv"]
+__all__ = [
+    "dot_level_specific_force",
+    "estimate_clock_offset",
+    "estimate_reference_latency",
+    "looks_ansfl",
+    "read_airdata",
+    "read_ansfl",
+    "read_dot_csv",
+]
 
 DOT_RATE_HZ = 120.0
 LICENCE = "CC BY 4.0"
@@ -117,7 +159,8 @@ def read_airdata(path) -> dict:
 
     Keys: ``time``, ``latitude``, ``longitude``, ``altitude_above_seaLevel``, ``xSpeed``,
     ``ySpeed``, ``zSpeed``, ``speed``, ``compass_heading``, ``pitch``, ``roll``, ``satellites``
-    (those present), plus ``datetime_utc`` (the first row's text) when present.
+    (those present; ``time``, ``latitude``, ``longitude`` are required), plus
+    ``datetime_utc`` (the first row's text) when present.
     """
     path = Path(path)
     if not path.is_file():
@@ -159,7 +202,8 @@ def read_airdata(path) -> dict:
             except ValueError:
                 raise LogFormatError(path, f"line {i + 2}, column '{h}': cannot read '{s[:40]}' as a number") from None
         out[base] = vals * factor
-    for need in ("time", "latitude", "longitude", "roll", "pitch", "compass_heading"):
+    # roll/pitch/compass_heading are the reference only: without them the log has none.
+    for need in ("time", "latitude", "longitude"):
         if need not in out:
             raise LogFormatError(
                 path, f"missing column '{need}' (found: {', '.join(header)})" + _util.closest_name(need, header)
@@ -355,8 +399,81 @@ def _declination_deg(lat_deg: float, lon_deg: float, date_text: str) -> float | 
         return None
 
 
-def _find_offset(cols, t_dot, gyr, keep, air, signal, search_s, dot_file):
-    """(offset, correlation, description) from the DOT data and the DJI attitude."""
+def _airdata_velocity(air) -> tuple[np.ndarray, str]:
+    """North/east/down velocity (m/s) of every AirData row and where it came from (no attitude)."""
+    if all(k in air for k in ("xSpeed", "ySpeed", "zSpeed")):
+        return (np.column_stack([air["xSpeed"], air["ySpeed"], air["zSpeed"]]),
+                "AirData xSpeed, ySpeed, zSpeed = north, east, down")
+    ta = air["time"]
+    lat, lon = air["latitude"], air["longitude"]
+    nofix = (lat == 0) & (lon == 0)
+    la = np.radians(np.where(nofix, np.nan, lat))
+    lo = np.radians(np.where(nofix, np.nan, lon))
+    alt = air.get("altitude_above_seaLevel", np.full(len(ta), np.nan))
+    R = 6378137.0
+    v_n = np.column_stack([np.gradient(la, ta) * R, np.gradient(lo, ta) * R * np.cos(la), -np.gradient(alt, ta)])
+    return v_n, "differentiated AirData positions (no xSpeed/ySpeed/zSpeed columns)"
+
+
+def _differentiated(t, v):
+    """Mean acceleration over each interval of a velocity log, at the interval midpoints."""
+    dt = np.diff(t)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        a = np.diff(v, axis=0) / dt[:, None]
+    a[~(dt > 0)] = np.nan
+    return 0.5 * (t[1:] + t[:-1]), a
+
+
+def dot_level_specific_force(cols, acc_frd) -> np.ndarray:
+    """North/east specific force (m/s²) of a DOT: its FRD accelerometer rotated by the DOT's own
+    fused orientation (``Euler_X/Y/Z``, ENU; roll = X, pitch = −Y, heading = 90° − Z)."""
+    euler = np.radians(np.column_stack([cols["Euler_X"], -cols["Euler_Y"], 90.0 - cols["Euler_Z"]]))
+    return np.einsum("nij,nj->ni", C_nb_from_euler(euler)[:, :2, :], acc_frd)
+
+
+def _rotate_2d(x, angle):
+    c, s = math.cos(angle), math.sin(angle)
+    return np.column_stack([c * x[:, 0] - s * x[:, 1], s * x[:, 0] + c * x[:, 1]])
+
+
+def _heading_rotation(t, x, t_ref, y, tau) -> float:
+    """Angle (rad) of the constant rotation about the vertical that best maps ``x`` onto ``y`` at offset τ."""
+    tt = t + tau
+    m = (tt >= t_ref[0]) & (tt <= t_ref[-1])
+    ok = np.isfinite(y).all(axis=1)
+    yy = np.column_stack([np.interp(tt[m], t_ref[ok], y[ok, k]) for k in range(2)])
+    xx = x[m]
+    return math.atan2(float(np.sum(xx[:, 0] * yy[:, 1] - xx[:, 1] * yy[:, 0])), float(np.sum(xx * yy)))
+
+
+def _find_offset_velocity(cols, t_dot, acc, keep, air, search_s, dot_file):
+    """(offset, correlation, description) from sensor data only: the DOT's levelled horizontal
+    specific force against the differentiated AirData north/east velocity."""
+    if not all(f"Euler_{a}" in cols for a in "XYZ"):
+        raise LogFormatError(dot_file, "no Euler_X/Euler_Y/Euler_Z columns to level the accelerometer "
+                             "for the clock offset; pass clock_offset= (s, AirData time of DOT row 0)")
+    ok = keep & np.isfinite(np.column_stack([cols[f"Euler_{a}"] for a in "XYZ"])).all(axis=1)
+    t_sig = t_dot[ok]
+    # 0.1 s means: a finite difference of the 10 Hz velocity is the mean acceleration over 0.1 s.
+    f_h = _centred_mean(t_sig, dot_level_specific_force(cols, acc)[ok], 0.1)
+    v_n, _ = _airdata_velocity(air)
+    t_a, a_h = _differentiated(air["time"], v_n[:, :2])
+    offset, corr = estimate_clock_offset(t_sig, f_h, t_a, a_h, search_s=search_s)
+    # A constant heading difference (declination, a DOT without magnetometer) only lowers the
+    # correlation; removed, the peak is searched again near the first one.
+    psi = _heading_rotation(t_sig, f_h, t_a, a_h, offset)
+    offset, corr = estimate_clock_offset(t_sig, _rotate_2d(f_h, psi), t_a, a_h,
+                                         search_s=(offset - 1.0, offset + 1.0))
+    how = ("sensor data only: DOT accelerometer levelled by the DOT's own orientation (0.1 s means) "
+           f"vs differentiated AirData north/east velocity (heading rotation {math.degrees(psi):+.1f} deg removed)")
+    return float(offset), float(corr), how
+
+
+def _find_offset_reference(cols, t_dot, gyr, keep, air, signal, search_s, dot_file):
+    """(offset, correlation, description) from the DOT data and the DJI attitude (the reference:
+    only on the user's explicit request, ``offset_signal="rate"`` or ``"attitude"``)."""
+    if not all(k in air for k in ("roll", "pitch", "compass_heading")):
+        raise LogFormatError(dot_file, f"offset_signal={signal!r} needs the AirData roll/pitch/compass_heading columns")
     if signal == "attitude":
         if not all(f"Euler_{a}" in cols for a in "XY"):
             raise LogFormatError(dot_file, "no Euler_X/Euler_Y columns for offset_signal='attitude'; use 'rate'")
@@ -364,21 +481,57 @@ def _find_offset(cols, t_dot, gyr, keep, air, signal, search_s, dot_file):
         sig_dot = np.unwrap(np.radians(np.column_stack([cols["Euler_X"], -cols["Euler_Y"]])[ok]), axis=0)
         sig_air = np.unwrap(np.radians(np.column_stack([air["roll"], air["pitch"]])), axis=0)
         t_sig, t_air = t_dot[ok], air["time"]
-        how = "DOT fused roll/pitch vs DJI roll/pitch"
+        how = "from the reference (user's choice): DOT fused roll/pitch vs DJI roll/pitch"
     else:
         # The FRD gyro averaged over 0.1 s against DJI's mean roll/pitch body rates per interval.
         t_sig = t_dot[keep]
         sig_dot = _centred_mean(t_sig, gyr[keep][:, :2], 0.1)
         t_air, w = dji_body_rates(air["time"], *np.radians([air["roll"], air["pitch"], air["compass_heading"]]))
         sig_air = w[:, :2]
-        how = "DOT gyro (0.1 s means) vs DJI body rates from roll/pitch/heading"
+        how = "from the reference (user's choice): DOT gyro (0.1 s means) vs DJI body rates"
     offset, corr = estimate_clock_offset(t_sig, sig_dot, t_air, sig_air, search_s=search_s)
+    return float(offset), float(corr), how
+
+
+def _find_offset(cols, t_dot, gyr, acc, keep, air, signal, search_s, dot_file):
+    if signal == "velocity":
+        offset, corr, how = _find_offset_velocity(cols, t_dot, acc, keep, air, search_s, dot_file)
+    else:
+        offset, corr, how = _find_offset_reference(cols, t_dot, gyr, keep, air, signal, search_s, dot_file)
     if not corr >= MIN_OFFSET_CORRELATION:
         raise LogFormatError(
             dot_file, f"cannot find the DOT/AirData clock offset (best correlation {corr:.2f}); "
             "pass clock_offset= (s, AirData time of DOT row 0)"
         )
-    return float(offset), float(corr), f"estimated by cross-correlation: {how}"
+    return offset, corr, f"estimated by cross-correlation, {how}"
+
+
+def estimate_reference_latency(air, *, search_s: float = 1.0) -> tuple[float, float]:
+    """Lag (s) of the AirData attitude columns behind its velocity columns, and the correlation.
+
+    A multirotor's thrust is along body −z, so its horizontal acceleration is about
+    ``g·tan(tilt)`` along the tilt direction; that, from DJI roll/pitch/heading, is
+    cross-correlated with the differentiated AirData north/east velocity within ±``search_s``.
+    Reads the reference: for the reference's own timing (scoring), never for an estimator."""
+    euler = np.radians(np.column_stack([air["roll"], air["pitch"], air["compass_heading"]]))
+    C = C_nb_from_euler(euler)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        a_tilt = -9.81 * C[:, :2, 2] / C[:, 2, 2][:, None]
+    v_n, _ = _airdata_velocity(air)
+    t_a, a_h = _differentiated(air["time"], v_n[:, :2])
+    tau, corr = estimate_clock_offset(air["time"], a_tilt, t_a, a_h, search_s=(-search_s, search_s))
+    return -float(tau), float(corr)
+
+
+def _reference_attitude(air, latency_s: float) -> np.ndarray:
+    """DJI attitude quaternions at the AirData times, each taken ``latency_s`` later (NaN past the end)."""
+    ta = air["time"]
+    euler = np.radians(np.column_stack([air["roll"], air["pitch"], air["compass_heading"]]))
+    if latency_s:
+        euler = np.unwrap(euler, axis=0)
+        tt = ta + latency_s
+        euler = np.column_stack([np.interp(tt, ta, euler[:, k], left=np.nan, right=np.nan) for k in range(3)])
+    return q_wxyz_from_euler(euler)
 
 
 def read_ansfl(
@@ -388,15 +541,21 @@ def read_ansfl(
     gps_rate_hz: float | None = 1.0,
     clock_offset: float | None = None,
     clock: str = "index",
-    offset_signal: str = "rate",
+    offset_signal: str = "velocity",
     offset_search_s: tuple[float, float] | None = None,
     crop: bool = True,
+    reference_latency_s: float | None = None,
 ) -> SensorLog:
-    """Read an ANSFL quadrotor session (see the module doc) into a sanitized :class:`SensorLog`."""
+    """Read an ANSFL quadrotor session (see the module doc) into a sanitized :class:`SensorLog`.
+
+    ``clock_offset``: AirData time (s) of DOT row 0, or None to find it from sensor data
+    (``offset_signal="velocity"``; ``"rate"``/``"attitude"`` use the DJI reference attitude,
+    on request only).  ``reference_latency_s``: lag of the DJI attitude behind the AirData
+    velocity, None = estimated from the AirData (scoring side only), 0 = no correction."""
     if clock not in ("index", "device"):
         raise ValueError(f"clock must be 'index' or 'device', got {clock!r}")
-    if offset_signal not in ("rate", "attitude"):
-        raise ValueError(f"offset_signal must be 'rate' or 'attitude', got {offset_signal!r}")
+    if offset_signal not in ("velocity", "rate", "attitude"):
+        raise ValueError(f"offset_signal must be 'velocity', 'rate' or 'attitude', got {offset_signal!r}")
     dot_file, air_file = _session_files(path, int(dot))
     m = re.search(r"DOT(\d+)_", dot_file.name)
     dot = int(m.group(1)) if m else int(dot)  # a DOT file given by path names its unit
@@ -450,7 +609,7 @@ def read_ansfl(
     keep = ~bad & fin
 
     if clock_offset is None:
-        offset, corr, how = _find_offset(cols, t_dot, gyr, keep, air, offset_signal, offset_search_s, dot_file)
+        offset, corr, how = _find_offset(cols, t_dot, gyr, acc, keep, air, offset_signal, offset_search_s, dot_file)
         meta["clock_offset_s"] = offset
         meta["clock_offset_correlation"] = corr
         meta["clock_offset_method"] = how
@@ -475,15 +634,7 @@ def read_ansfl(
     nofix = (lat == 0) & (lon == 0)
     lat, lon = np.where(nofix, np.nan, lat), np.where(nofix, np.nan, lon)
     alt = air.get("altitude_above_seaLevel", np.full(len(ta), np.nan))
-    if all(k in air for k in ("xSpeed", "ySpeed", "zSpeed")):
-        v_n = np.column_stack([air["xSpeed"], air["ySpeed"], air["zSpeed"]])
-        meta["gps_velocity"] = "AirData xSpeed, ySpeed, zSpeed = north, east, down"
-    else:
-        R = 6378137.0
-        la = np.radians(lat)
-        v_n = np.column_stack([
-            np.gradient(la, ta) * R, np.gradient(np.radians(lon), ta) * R * np.cos(la), -np.gradient(alt, ta)])
-        meta["gps_velocity"] = "differentiated AirData positions (no xSpeed/ySpeed/zSpeed columns)"
+    v_n, meta["gps_velocity"] = _airdata_velocity(air)
     sel = np.flatnonzero(span)
     dec = sel[_util.decimate_indices(ta[sel], gps_rate_hz)]
     extra = {k: air[k][dec] for k in ("speed", "satellites") if k in air}
@@ -492,10 +643,35 @@ def read_ansfl(
     meta["gps_altitude_reference"] = "MSL (altitude_above_seaLevel), not ellipsoidal"
     _util.add_note(meta, "GPS altitude is above mean sea level, not the ellipsoid")
 
-    euler = np.radians(np.column_stack([air["roll"], air["pitch"], air["compass_heading"]]))[span]
-    ref = ReferenceStream(ta[span], q_wxyz_from_euler(euler), np.radians(lat[span]), np.radians(lon[span]),
-                          alt[span], v_n[span])
-    _util.add_note(meta, "reference position and velocity are the DJI GPS at 10 Hz (the receiver of the GPS stream)")
+    ref = None
+    if all(k in air for k in ("roll", "pitch", "compass_heading")):
+        # Scoring side only: the reference is built last and nothing above reads it.
+        latency, lat_corr = reference_latency_s, None
+        if latency is None:
+            try:
+                latency, lat_corr = estimate_reference_latency(air)
+            except ValueError:
+                latency, lat_corr = 0.0, float("nan")
+            if not lat_corr >= MIN_OFFSET_CORRELATION:
+                _util.add_note(meta, f"reference latency not found (correlation {lat_corr:.2f}): DJI attitude times kept")
+                latency = 0.0
+        latency = float(latency)
+        meta["reference_latency_s"] = latency
+        meta["reference_latency_method"] = (
+            "given" if reference_latency_s is not None else
+            "DJI tilt-implied acceleration vs differentiated AirData velocity (AirData only)")
+        if lat_corr is not None:
+            meta["reference_latency_correlation"] = lat_corr
+        if latency:
+            _util.add_note(meta, f"DJI attitude lags the AirData velocity by {latency * 1e3:.0f} ms: "
+                                 "the reference attitude is taken that much later (scoring only)")
+        ref = ReferenceStream(ta[span], _reference_attitude(air, latency)[span], np.radians(lat[span]),
+                              np.radians(lon[span]), alt[span], v_n[span])
+        _util.add_note(meta, "reference position and velocity are the DJI GPS at 10 Hz (the receiver of the GPS stream)")
+    else:
+        meta.pop("heading_reference", None)
+        meta.pop("reference_kind", None)
+        _util.add_note(meta, "AirData without roll/pitch/compass_heading: no reference")
     fix = np.isfinite(lat) & np.isfinite(lon)
     if "datetime_utc" in air and len(air["datetime_utc"]):
         meta.setdefault("date", str(air["datetime_utc"])[:10])

@@ -56,6 +56,30 @@ DATASETS: dict[str, dict[str, str]] = {
         "licence": "BSD-3-Clause",
         "credit": "PX4 pyulog test log (github PX4/pyulog), (c) PX4 Pro Drone Autopilot",
     },
+    "uob-arducopter": {
+        "folder": "uob-arducopter",
+        "default": "2023-07-06 10-12-18.bin",
+        "format": "ardupilot",
+        "licence": "MIT",
+        "credit": "UoB Flight Lab mav_log_data_science (github UoBFlightLab/mav_log_data_science), "
+        "ArduCopter logs flown at Llanbedr, 2023-07-06",
+    },
+    "husky-ros-bag": {
+        "folder": "husky-ros-bag",
+        "default": "test1.bag",
+        "format": "rosbag",
+        "licence": "BSD-3-Clause",
+        "credit": "robot_localization test bag test1.bag (github cra-ros-pkg/robot_localization), "
+        "(c) Charles River Analytics; Clearpath Husky, 2015-05-21",
+    },
+    "neu-car-circles": {
+        "folder": "neu-car-circles",
+        "default": "data_going_in_circles.csv",
+        "format": "neu-csv",
+        "licence": "MIT",
+        "credit": "Aryaman Shardul, Sensor_Fusion_of_GPS_and_IMU_Data_for_Automotive_Dead_Reckoning "
+        "(github Aryaman22102002), Northeastern University EECE 5554, 2024",
+    },
     "xio-fusion": {
         "folder": "xio-fusion",
         "default": "sensor_data.csv",

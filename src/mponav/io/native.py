@@ -12,7 +12,8 @@ file               columns (any order; unknown extra columns are allowed)
                    (body→NED); optionally ``lat,lon,alt`` (deg, deg, m), ``vn,ve,vd`` (m/s)
                    and ``valid`` (1 = the sample counts in an evaluation, 0 = it does not)
 ``meta.json``      a JSON object kept in ``log.meta``: ``units`` (``{"mag": "uT"}``; a plain
-                   string is read as the magnetometer unit), ``name``, ``sensor``, anything else
+                   string is read as the magnetometer unit), ``name``, ``sensor``, anything else;
+                   the keys mponav reads are checked (:data:`META_KEYS`, :func:`check_meta`)
 =================  ==========================================================================
 
 Only ``imu.csv`` is required.  Frames are FRD (body) and NED (navigation); a ``meta.json``
@@ -21,14 +22,20 @@ that states other ``frames`` is refused rather than silently misread.  Magnetome
 is.  ``meta.json`` may also state ``"gyr": "deg/s"``, ``"acc": "g"`` or ``"t": "ms"`` in
 ``units``; the values are converted to SI.
 
-Isolated NaN/Inf sensor rows are dropped and counted in ``log.meta["skipped_samples"]``;
-an empty field reads as NaN.  Every problem raises :class:`~mponav.errors.LogFormatError`
-naming the file (and the line and column where it applies).
+Isolated NaN/Inf sensor rows and repeated timestamps are dropped and counted
+(:func:`mponav.log.sanitize`: ``log.meta["skipped_samples"]``, ``["duplicate_samples"]``;
+the reference also drops the samples where its time goes back); an empty field reads as NaN.
+Counts found in ``meta.json`` are not trusted (the reader counts what it drops itself): a
+well-formed one is kept as information under ``<key>_in_source``.  Every problem raises
+:class:`~mponav.errors.LogFormatError` naming the file (and the line and column where it
+applies).
 """
 
 from __future__ import annotations
 
 import json
+import math
+from datetime import date, datetime
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +45,16 @@ from mponav.io import _util
 from mponav.log import GpsStream, ImuStream, MagStream, ReferenceStream, SensorLog, sanitize
 from mponav.rotation import q_conjugate, q_multiply, q_wxyz_from_euler
 
-__all__ = ["GPS_COLUMNS", "IMU_COLUMNS", "MAG_COLUMNS", "looks_native", "read_native", "write_native"]
+__all__ = [
+    "GPS_COLUMNS",
+    "IMU_COLUMNS",
+    "MAG_COLUMNS",
+    "META_KEYS",
+    "check_meta",
+    "looks_native",
+    "read_native",
+    "write_native",
+]
 
 IMU_COLUMNS = ("t", "gyr_x", "gyr_y", "gyr_z", "acc_x", "acc_y", "acc_z")
 MAG_COLUMNS = ("t", "mag_x", "mag_y", "mag_z")
@@ -60,23 +76,160 @@ def looks_native(path) -> bool:
     return (p.is_dir() and (p / "imu.csv").is_file()) or (p.is_file() and p.name == "imu.csv")
 
 
+#: How deeply meta.json may nest (objects and lists); deeper is refused, not recursed into.
+META_MAX_DEPTH = 32
+
+#: The meta.json keys mponav reads, with what each must be (checked by :func:`check_meta`;
+#: other keys are kept as they are).  ``units`` and ``frames`` are checked where they are read.
+META_KEYS = {
+    "name": "a string",
+    "source": "a string",
+    "notes": "a string (one note) or a list of strings",
+    "warnings": "a string (one warning) or a list of strings",
+    "mag_unit": "a string such as \"uT\"",
+    "declination_rad": "a number of radians within [-pi, pi], or null",
+    "heading_reference": '"magnetic" or "true"',
+    "position_known": "true or false",
+    "date": "an ISO date such as \"2021-06-30\" (a date and time too)",
+    "start_time_utc": "an ISO date and time such as \"2021-06-30T12:00:00Z\"",
+    "start_date": "an ISO date such as \"2021-06-30\"",
+    "skipped_samples": "recounted by the reader (information only)",
+    "duplicate_samples": "recounted by the reader (information only)",
+    "out_of_order_samples": "recounted by the reader (information only)",
+}
+#: Counts the reader makes itself; a meta.json value is moved to ``<key>_in_source``.
+_RECOUNTED = ("skipped_samples", "duplicate_samples", "out_of_order_samples")
+
+
+def _type_name(v) -> str:
+    return {dict: "an object", list: "a list", str: "a string", bool: "a boolean",
+            int: "a number", float: "a number", type(None): "null"}.get(type(v), type(v).__name__)
+
+
+def _depth(obj) -> int:
+    """Nesting depth of JSON data (iterative: a deep document cannot exhaust the stack)."""
+    deepest, stack = 0, [(obj, 1)]
+    while stack:
+        o, d = stack.pop()
+        if isinstance(o, (dict, list)):
+            deepest = max(deepest, d)
+            if d <= META_MAX_DEPTH:
+                stack.extend((v, d + 1) for v in (o.values() if isinstance(o, dict) else o))
+    return deepest
+
+
+def _iso_date_ok(v: str) -> bool:
+    # the same two forms resolve_declination accepts
+    try:
+        datetime.fromisoformat(v.replace("Z", "+00:00"))
+        return True
+    except ValueError:
+        try:
+            date.fromisoformat(v[:10])
+            return True
+        except ValueError:
+            return False
+
+
+def check_meta(meta: dict, path=None) -> dict:
+    """A checked copy of a meta.json object: every key of :data:`META_KEYS` has its type.
+
+    A wrong one raises :class:`LogFormatError` naming ``path``, the key, what it must be and
+    what it is.  Accepted as documented: ``notes``/``warnings`` as one string (a one-element
+    list), ``heading_reference`` in any case.  The counts a reader makes itself
+    (``skipped_samples``, ``duplicate_samples``, ``out_of_order_samples``) are never taken
+    from the file: a ``{stream: count}`` object is kept as information under
+    ``<key>_in_source``; anything else is dropped with a note.
+    """
+    meta = dict(meta)
+
+    def bad(key, why=None):
+        v = meta[key]
+        is_ = why or f"is {_type_name(v)}"
+        raise LogFormatError(path, f"'{key}' must be {META_KEYS[key]}, {is_}")
+
+    if _depth(meta) > META_MAX_DEPTH:
+        raise LogFormatError(path, f"nested more than {META_MAX_DEPTH} levels deep (not a log's metadata)")
+    for key in ("name", "source", "mag_unit"):
+        if key in meta and not isinstance(meta[key], str):
+            bad(key)
+    for key in ("notes", "warnings"):
+        if key not in meta:
+            continue
+        v = meta[key]
+        if isinstance(v, str):
+            meta[key] = [v]
+        elif not isinstance(v, list) or not all(isinstance(n, str) for n in v):
+            if isinstance(v, list):
+                first = next(n for n in v if not isinstance(n, str))
+                bad(key, f"holds {_type_name(first)}")
+            bad(key)
+        else:
+            meta[key] = list(v)
+    if "declination_rad" in meta and meta["declination_rad"] is not None:
+        v = meta["declination_rad"]
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            bad("declination_rad")
+        if not math.isfinite(v) or abs(v) > math.pi:
+            bad("declination_rad", f"is {v!r}" + (" (degrees?)" if math.isfinite(v) else ""))
+    if "heading_reference" in meta:
+        v = meta["heading_reference"]
+        if not isinstance(v, str) or v.strip().lower() not in ("magnetic", "true"):
+            bad("heading_reference", f"is {v!r}" if isinstance(v, str) else None)
+        meta["heading_reference"] = v.strip().lower()
+    if "position_known" in meta and not isinstance(meta["position_known"], bool):
+        bad("position_known")
+    for key in ("date", "start_time_utc", "start_date"):
+        if key in meta and meta[key] is not None:
+            v = meta[key]
+            if not isinstance(v, str):
+                bad(key)
+            if not _iso_date_ok(v):
+                bad(key, f"is {v[:40]!r}")
+    for key in _RECOUNTED:
+        if key not in meta:
+            continue
+        v = meta.pop(key)
+        ok = isinstance(v, dict) and all(
+            isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in v.values())
+        if ok:
+            if v:
+                meta[f"{key}_in_source"] = dict(v)
+        else:
+            text = json.dumps(v, ensure_ascii=False)
+            _util.add_note(
+                meta, f"meta.json: '{key}' ignored ({text[:40]} is not an object of sample counts "
+                "such as {\"imu\": 3}); the reader counts what it drops itself")
+    return meta
+
+
 def _read_meta(folder: Path) -> dict:
     p = folder / "meta.json"
     if not p.exists():
         return {}
     try:
-        text = p.read_text(encoding="utf-8-sig")
+        raw = p.read_bytes()
     except OSError as e:
         raise LogFormatError(p, f"cannot read: {e.strerror or e}") from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as e:
+        raise LogFormatError(
+            p, f"not UTF-8 text (byte 0x{raw[e.start]:02x} at offset {e.start}); JSON must be UTF-8"
+        ) from None
     if not text.strip():
         raise LogFormatError(p, "empty file (expected a JSON object, e.g. {\"units\": {\"mag\": \"uT\"}})")
     try:
         meta = json.loads(text)
     except json.JSONDecodeError as e:
         raise LogFormatError(p, f"not valid JSON: {e.msg} at line {e.lineno}, column {e.colno}") from None
+    except RecursionError:
+        raise LogFormatError(p, "not usable JSON: nested too deeply") from None
+    except ValueError as e:  # e.g. an integer with more digits than Python converts
+        raise LogFormatError(p, f"not usable JSON: {str(e).split(';')[0]}") from None
     if not isinstance(meta, dict):
         raise LogFormatError(p, f"must hold a JSON object {{...}}, holds a {type(meta).__name__}")
-    return meta
+    return check_meta(meta, p)
 
 
 def _units(meta: dict, meta_path: Path) -> dict:
@@ -197,9 +350,17 @@ def read_native(path) -> SensorLog:
 
 
 def sanitize_files(log: SensorLog, folder: Path) -> SensorLog:
-    """:func:`sanitize`, with an error re-addressed to the CSV file of the stream it concerns."""
+    """:func:`sanitize`, with rows named by their file line and an error re-addressed to the
+    CSV file of the stream it concerns."""
+    lines: dict[str, list[int]] = {}
+
+    def row_name(stream: str, i: int) -> str:
+        if stream not in lines:  # read again only when a message needs it
+            lines[stream] = _util.data_line_numbers(folder / _STREAM_FILES[stream])
+        return f"line {lines[stream][i]}"
+
     try:
-        return sanitize(log, folder)
+        return sanitize(log, folder, row_name=row_name)
     except LogFormatError as e:
         for stream, fname in _STREAM_FILES.items():
             if e.problem.startswith(f"{stream} stream"):

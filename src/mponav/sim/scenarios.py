@@ -1,7 +1,10 @@
-"""The two simulated test cases, "car" and "flight", and :func:`simulate`.
+"""The simulated test cases, "car", "flight", "multirotor" and "rover", and :func:`simulate`.
 
-Both start at a stated place and date (no silent geographic defaults); everything used
-to generate a log is written into ``log.meta``.
+Each starts at a stated place and date (no silent geographic defaults); everything used
+to generate a log is written into ``log.meta``.  The car and flight trajectories are the
+same for every seed (the seed draws the sensor errors); the multirotor and rover ones are
+varied by the seed too (see :func:`scenario_program`), since their point is testing
+heading aiding on many body-velocity/heading combinations.
 
 car (vehicle "car"), 300 s by default
     Near Tehran, 35.7000°N 51.4000°E, 1200 m above the ellipsoid, 2025-06-01, initial
@@ -19,16 +22,44 @@ flight (vehicle "aircraft"), 300 s by default
     a 5° descent at 40 m/s, descending and level turns (30°, 45°), an approach descent;
     up to 266 m above the start.  Bank is entered over 1.5 s: roll rates up to 56 °/s
     (45° bank), 50 °/s in the reversal; yaw rates up to 14 °/s; up to 1.44 g.
+multirotor (vehicle "multirotor"), 300 s by default
+    A field west of Karaj, 35.8300°N 50.9000°E, 1300 m above the ellipsoid, 2025-06-01.
+    On the ground for t <= 10 s, a vertical take-off to 20 m, then hover and legs that
+    mostly do NOT follow the nose: forward 10 m/s; sideways right 6 m/s straight into
+    backwards 5 m/s; a 360° yaw spin hovering (45 °/s); sideways left 9 m/s; diagonals
+    (45°, −135° from the nose) with the nose fixed; a straight 6 m/s line while the nose
+    spins 360° (24 °/s); a forward climb / backward descent (±3 m/s, 30 m); a nose-in orbit
+    (strafing right 6 m/s, yaw −20 °/s, radius 17 m); a forward curve at 12 m/s (15 °/s);
+    a forward 8 m/s leg, a climbing −360° spin (30 °/s) and a back-right diagonal
+    descent; then it lands (on the ground from 281 s).  Hovers between legs; thrust along
+    body −z only, so the tilt is whatever the acceleration needs (up to 30°, tilt rates
+    up to 25 °/s).  Speeds 4-12 m/s; of the GPS fixes above 2 m/s ~55-60 % have a course
+    more than 45° off the heading.  Accelerometer white noise 4× the car's (vibration).
+rover (vehicle "rover"), 300 s by default
+    A gravel yard near Isfahan, 32.6500°N 51.6700°E, 1590 m above the ellipsoid,
+    2025-09-15.  At rest for t <= 10.5 s, then 0.15-1.5 m/s with stops, a 90° right turn,
+    point turns in place (180°, 90°), a pivot turn (0.15 m/s, 30 °/s), up a 5° slope,
+    a stop on it and reversing down it, a reverse through a 96° turn, across a 4° cross
+    slope, a 0.4 m/s crawl down a 3° slope, a straight 1.2 m/s reverse, and reversing into
+    a parking spot; an S-curve; ~21 % of the time reversing, ~25 % at zero speed
+    (point turns included).  Never faster than 1.5 m/s.
 
 Longer ``duration_s`` repeats the middle block of the program (it starts and ends in the
 same state); shorter ones truncate the program.
+
+Seed variation (multirotor, rover): the initial heading is uniform in [0°, 360°), every
+moving segment's speed is scaled by U(0.8, 1.2) (multirotor within [2, 12] m/s, rover
+|v| <= 1.5 m/s), spins in place turn either way, the multirotor's yaw rates while
+translating are scaled by U(0.8, 1.2) and the rover's slopes by U(0.7, 1.3).  The
+structure (which segments, their durations and directions) does not change.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
 import math
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -45,7 +76,13 @@ from mponav.sim.sensors import (
     ideal_imu,
     magnetometer,
 )
-from mponav.sim.trajectory import MotionProgram, Segment, generate_trajectory
+from mponav.sim.trajectory import (
+    MotionProgram,
+    MultirotorSegment,
+    RoverSegment,
+    Segment,
+    generate_trajectory,
+)
 
 __all__ = ["SCENARIOS", "ScenarioSpec", "scenario_program", "simulate"]
 
@@ -55,7 +92,12 @@ GRADE_3PCT_DEG = math.degrees(math.atan(0.03))
 
 @dataclass(frozen=True)
 class ScenarioSpec:
-    """A named test case: start point, date and a program ``prefix + body × n + suffix``."""
+    """A named test case: start point, date and a program ``prefix + body × n + suffix``.
+
+    ``program_options`` are extra :class:`MotionProgram` fields (ramp widths);
+    ``imu_errors`` the vehicle's default IMU model (None: :class:`ImuErrorModel`'s);
+    ``vary(program, rng)`` returns the seed's variant of the program (None: no variation).
+    """
 
     name: str
     vehicle: str
@@ -65,11 +107,14 @@ class ScenarioSpec:
     alt_m: float
     date: _dt.date
     initial_yaw_deg: float
-    prefix: tuple[Segment, ...]
-    body: tuple[Segment, ...]
-    suffix: tuple[Segment, ...]
+    prefix: tuple
+    body: tuple
+    suffix: tuple
     camber_roll_deg: float = 0.0
     description: str = ""
+    program_options: tuple[tuple[str, float], ...] = ()
+    imu_errors: ImuErrorModel | None = None
+    vary: Callable[[MotionProgram, np.random.Generator], MotionProgram] | None = None
 
     def program(self, n_body: int = 1) -> MotionProgram:
         return MotionProgram(
@@ -77,6 +122,7 @@ class ScenarioSpec:
             segments=self.prefix + self.body * n_body + self.suffix,
             initial_yaw_deg=self.initial_yaw_deg,
             camber_roll_deg=self.camber_roll_deg,
+            **dict(self.program_options),
         )
 
 
@@ -171,7 +217,158 @@ _FLIGHT = ScenarioSpec(
     ),
 )
 
-SCENARIOS: dict[str, ScenarioSpec] = {"car": _CAR, "flight": _FLIGHT}
+M = MultirotorSegment
+
+
+def _vary_multirotor(program: MotionProgram, rng: np.random.Generator) -> MotionProgram:
+    yaw0 = rng.uniform(0.0, 360.0)
+    u = rng.uniform(size=(len(program.segments), 3))  # one fixed-size draw per segment
+    segs = []
+    for s, (a, b, c) in zip(program.segments, u):
+        if s.speed_mps > 0:
+            speed = float(np.clip(s.speed_mps * (0.8 + 0.4 * a), 2.0, 12.0))
+            yaw_rate = s.yaw_rate_dps * (0.8 + 0.4 * b)
+        else:  # a spin in place keeps its angle, either way round
+            speed, yaw_rate = 0.0, s.yaw_rate_dps * (1.0 if c < 0.5 else -1.0)
+        segs.append(replace(s, speed_mps=speed, yaw_rate_dps=yaw_rate))
+    return replace(program, segments=tuple(segs), initial_yaw_deg=yaw0)
+
+
+_MULTIROTOR = ScenarioSpec(
+    name="multirotor",
+    vehicle="multirotor",
+    place="open field west of Karaj, Iran",
+    lat_deg=35.83,
+    lon_deg=50.90,
+    alt_m=1300.0,
+    date=_dt.date(2025, 6, 1),
+    initial_yaw_deg=60.0,
+    description="multirotor: take-off, hover, forward/sideways/backwards/diagonal legs, yaw "
+                "spins hovering and while translating, an orbit, climbs/descents, landing",
+    program_options=(("ramp_velocity_s", 4.0), ("ramp_yaw_rate_s", 2.0)),
+    # vibration: accelerometer white noise 4x the car's
+    imu_errors=ImuErrorModel(acc_vrw_mps_per_sqrt_h=0.4),
+    vary=_vary_multirotor,
+    prefix=(
+        M(12.0, label="on the ground (initial alignment)"),
+        M(8.0, climb_mps=2.5, label="take-off: vertical climb to 20 m"),
+        M(6.0, label="hover"),
+    ),
+    body=(
+        M(14.0, 10.0, 0.0, label="forward 10 m/s"),
+        M(5.0, label="hover"),
+        M(12.0, 6.0, 90.0, label="sideways right 6 m/s"),
+        M(10.0, 5.0, 180.0, label="backwards 5 m/s (straight from the sideways leg)"),
+        M(5.0, label="hover"),
+        M(8.0, yaw_rate_dps=45.0, label="yaw spin 360° at 45 °/s, hovering"),
+        M(4.0, label="hover"),
+        M(12.0, 9.0, -90.0, label="sideways left 9 m/s"),
+        M(5.0, label="hover"),
+        M(12.0, 7.0, 45.0, label="diagonal forward-right 7 m/s, nose fixed"),
+        M(5.0, label="hover"),
+        M(12.0, 7.0, -135.0, label="diagonal back-left 7 m/s, nose fixed"),
+        M(5.0, label="hover"),
+        M(15.0, 6.0, 0.0, yaw_rate_dps=24.0,
+          label="straight line at 6 m/s while the nose spins 360° at 24 °/s"),
+        M(5.0, label="hover"),
+        M(10.0, 4.0, 0.0, climb_mps=3.0, label="climb 30 m at 3 m/s, forward 4 m/s"),
+        M(10.0, 4.0, 180.0, climb_mps=-3.0, label="descend 30 m at 3 m/s, backwards 4 m/s"),
+        M(18.0, 6.0, 90.0, yaw_rate_dps=-20.0, follow_yaw=True,
+          label="nose-in orbit: strafing right 6 m/s, yaw -20 °/s (360°, radius 17 m)"),
+        M(5.0, label="hover"),
+        M(14.0, 12.0, 0.0, yaw_rate_dps=15.0, follow_yaw=True,
+          label="forward curve at 12 m/s, yaw 15 °/s (210°)"),
+        M(25.0, 8.0, 0.0, label="forward 8 m/s (slowing from the curve)"),
+        M(5.0, label="hover"),
+        M(12.0, climb_mps=1.5, yaw_rate_dps=-30.0,
+          label="climbing yaw spin -360° at 30 °/s, 1.5 m/s up"),
+        M(12.0, 5.0, 135.0, climb_mps=-1.5, label="descend 18 m, diagonal back-right 5 m/s"),
+        M(5.0, label="hover"),
+    ),
+    suffix=(
+        M(8.0, climb_mps=-2.5, label="descend 20 m and land"),
+        M(21.0, label="on the ground"),
+    ),
+)
+
+R = RoverSegment
+ROVER_MAX_SPEED_MPS = 1.5
+
+
+def _vary_rover(program: MotionProgram, rng: np.random.Generator) -> MotionProgram:
+    yaw0 = rng.uniform(0.0, 360.0)
+    u = rng.uniform(size=(len(program.segments), 3))
+    segs = []
+    for s, (a, b, c) in zip(program.segments, u):
+        speed = float(np.clip(s.speed_mps * (0.8 + 0.4 * a), -ROVER_MAX_SPEED_MPS,
+                              ROVER_MAX_SPEED_MPS))
+        slope = 0.7 + 0.6 * b
+        yaw_rate = s.yaw_rate_dps * (1.0 if (s.speed_mps != 0 or c < 0.5) else -1.0)
+        segs.append(replace(s, speed_mps=speed, yaw_rate_dps=yaw_rate,
+                            pitch_deg=s.pitch_deg * slope, roll_deg=s.roll_deg * slope))
+    return replace(program, segments=tuple(segs), initial_yaw_deg=yaw0)
+
+
+_ROVER = ScenarioSpec(
+    name="rover",
+    vehicle="rover",
+    place="gravel yard near Isfahan, Iran",
+    lat_deg=32.65,
+    lon_deg=51.67,
+    alt_m=1590.0,
+    date=_dt.date(2025, 9, 15),
+    initial_yaw_deg=200.0,
+    description="slow rover 0.15-1.5 m/s: stops, point and pivot turns, reversing (also "
+                "through a turn), slopes of 3-5° pitch and a 4° cross slope",
+    program_options=(("ramp_velocity_s", 3.0), ("ramp_yaw_rate_s", 2.0), ("ramp_pitch_s", 4.0)),
+    vary=_vary_rover,
+    prefix=(
+        R(12.0, label="at rest (initial alignment)"),
+        R(12.0, 1.0, label="forward 1.0 m/s"),
+    ),
+    body=(
+        R(10.0, 1.0, yaw_rate_dps=9.0, label="right turn 90° at 1.0 m/s"),
+        R(6.0, label="stop"),
+        R(8.0, yaw_rate_dps=-22.5, label="point turn left 180° in place"),
+        R(4.0, label="stop"),
+        R(6.0, 1.2, label="forward 1.2 m/s"),
+        R(12.0, 1.2, pitch_deg=5.0, label="forward 1.2 m/s up a 5° slope"),
+        R(6.0, pitch_deg=5.0, label="stop on the slope"),
+        R(14.0, -0.6, pitch_deg=5.0, label="reverse 0.6 m/s down the slope"),
+        R(6.0, -0.6, label="reverse 0.6 m/s on level ground"),
+        R(5.0, label="stop"),
+        R(16.0, -0.8, yaw_rate_dps=6.0, label="reverse 0.8 m/s through a 96° turn"),
+        R(5.0, label="stop"),
+        R(6.0, 1.5, label="forward 1.5 m/s"),
+        R(16.0, 1.5, roll_deg=4.0, label="forward 1.5 m/s across a 4° cross slope"),
+        R(6.0, 1.5, label="forward 1.5 m/s"),
+        R(4.0, label="stop"),
+        R(6.0, 0.15, yaw_rate_dps=30.0, label="pivot turn right 180° (0.15 m/s, 30 °/s)"),
+        R(4.0, label="stop"),
+        R(5.0, 0.4, label="crawl 0.4 m/s"),
+        R(15.0, 0.4, pitch_deg=-3.0, label="crawl 0.4 m/s down a 3° slope"),
+        R(5.0, 0.4, label="crawl 0.4 m/s"),
+        R(6.0, label="stop"),
+        R(12.0, -1.2, label="reverse 1.2 m/s straight"),
+        R(5.0, label="stop"),
+        R(6.0, yaw_rate_dps=15.0, label="point turn right 90° in place"),
+        R(4.0, label="stop"),
+        R(6.0, 1.0, label="forward 1.0 m/s"),
+        R(10.0, 1.0, yaw_rate_dps=6.0, label="S-curve right 60° at 1.0 m/s"),
+        R(10.0, 1.0, yaw_rate_dps=-6.0, label="S-curve left 60° at 1.0 m/s"),
+        R(15.0, 1.0, label="forward 1.0 m/s"),
+    ),
+    suffix=(
+        R(8.0, 1.0, label="forward 1.0 m/s"),
+        R(5.0, label="stop"),
+        R(12.0, -0.5, yaw_rate_dps=-6.0, label="reverse 0.5 m/s into a parking spot, turning 72°"),
+        R(12.0, label="parked"),
+    ),
+)
+
+SCENARIOS: dict[str, ScenarioSpec] = {
+    "car": _CAR, "flight": _FLIGHT, "multirotor": _MULTIROTOR, "rover": _ROVER,
+}
 
 
 def _spec(scenario: str) -> ScenarioSpec:
@@ -181,15 +378,24 @@ def _spec(scenario: str) -> ScenarioSpec:
         raise ConfigError(f"scenario must be one of {sorted(SCENARIOS)}, got {scenario!r}") from None
 
 
-def scenario_program(scenario: str, duration_s: float | None = None) -> MotionProgram:
-    """The motion program of a scenario, with the body repeated to last ``duration_s``."""
+def scenario_program(
+    scenario: str, duration_s: float | None = None, rng: np.random.Generator | None = None
+) -> MotionProgram:
+    """The motion program of a scenario, with the body repeated to last ``duration_s``.
+
+    With ``rng``, scenarios that vary with the seed (multirotor, rover) return the
+    variant it draws (each repetition of the body drawn anew); without, the nominal one.
+    """
     spec = _spec(scenario)
     n_body = 1
     if duration_s is not None:
         fixed = sum(s.duration_s for s in spec.prefix + spec.suffix)
         body = sum(s.duration_s for s in spec.body)
         n_body = max(1, math.ceil((float(duration_s) - fixed) / body))
-    return spec.program(n_body)
+    program = spec.program(n_body)
+    if rng is not None and spec.vary is not None:
+        program = spec.vary(program, rng)
+    return program
 
 
 def _decimation(imu_rate_hz: float, rate_hz: float, what: str) -> int:
@@ -221,15 +427,17 @@ def simulate(
     gps_errors: GpsErrorModel | None = None,
     ideal: bool = False,
 ) -> SensorLog:
-    """A deterministic simulated log of ``scenario`` ("car" or "flight").
+    """A deterministic simulated log of ``scenario`` (a key of :data:`SCENARIOS`).
 
     Randomness comes from ``rng`` if given, else from ``np.random.default_rng(seed)``; it
     is split into independent streams for the IMU, the magnetometer and the GPS, so e.g.
     GPS outages do not change the IMU noise.  ``duration_s`` defaults to the scenario's
     300 s.  The magnetometer and GPS are sampled on the IMU grid (their rates must divide
     ``imu_rate_hz``); ``gps_outages`` is a sequence of ``(t_start, t_end)`` (s) without
-    fixes.  Error models default to the classes' defaults; ``ideal=True`` turns every
-    error and noise off (the explicit models, if also given, take precedence).
+    fixes.  Error models default to the classes' defaults (the multirotor's IMU model has
+    more accelerometer noise); ``ideal=True`` turns every error and noise off (the
+    explicit models, if also given, take precedence).  For the multirotor and rover the
+    trajectory also varies with the seed (a fourth independent stream).
 
     The IMU has ``round(duration_s · imu_rate_hz)`` samples, sample k describing
     [t_k, t_k+1) (see :mod:`mponav.sim.sensors`); the reference holds the true attitude,
@@ -242,7 +450,7 @@ def simulate(
     outages = check_outages(gps_outages)
     gps_step = _decimation(imu_rate_hz, gps_rate_hz, "gps_rate_hz")
     if imu_errors is None:
-        imu_errors = ImuErrorModel.ideal() if ideal else ImuErrorModel()
+        imu_errors = ImuErrorModel.ideal() if ideal else (spec.imu_errors or ImuErrorModel())
     if mag_errors is None:
         mag_errors = MagErrorModel.ideal() if ideal else MagErrorModel()
     if gps_errors is None:
@@ -253,8 +461,10 @@ def simulate(
     else:
         seed_used = None
     rng_imu, rng_mag, rng_gps = rng.spawn(3)
+    # spawned after the sensor streams, so car and flight draw exactly as before
+    rng_traj = rng.spawn(1)[0] if spec.vary is not None else None
 
-    program = scenario_program(scenario, duration_s)
+    program = scenario_program(scenario, duration_s, rng=rng_traj)
     T = program.duration_s if duration_s is None else float(duration_s)
     lat0, lon0 = math.radians(spec.lat_deg), math.radians(spec.lon_deg)
     traj = generate_trajectory(
@@ -296,7 +506,7 @@ def simulate(
         },
         "start": {
             "place": spec.place, "lat_deg": spec.lat_deg, "lon_deg": spec.lon_deg,
-            "alt_m": spec.alt_m, "yaw_deg": spec.initial_yaw_deg,
+            "alt_m": spec.alt_m, "yaw_deg": program.initial_yaw_deg,
         },
         "date": spec.date.isoformat(),
         "duration_s": T,

@@ -24,6 +24,24 @@ Kinematics (velocity along the body x axis, no sideslip, zero angle of attack)
 Velocity ``v_n = V [cos θ cos ψ, cos θ sin ψ, −sin θ]``, and the geodetic position is the
 trapezoidal integral of :func:`mponav.earth.lla_rate` (a fixed-point iteration on the
 latitude-dependent radii, converged to round-off).
+
+Vehicles that do not move along their body x axis
+
+* multirotor (:class:`MultirotorSegment`): the velocity is commanded, not the attitude.
+  Each segment holds a horizontal velocity (speed and direction relative to the nose:
+  0° forward, 90° right, 180° backwards), a climb rate and a yaw rate.  The velocity is
+  either fixed in NED during the segment (its direction taken from the *nominal* heading
+  at the segment start, ψ0 + Σ r_i T_i of the segments before, so the nose can yaw under
+  a straight path) or, with ``follow_yaw``, fixed relative to the nose (a curve; strafing
+  with the nose turning the other way is an orbit around a point ahead).  Segments are
+  blended by the same C² ramps (weights ``w_j(t)`` summing to one, width
+  ``ramp_velocity_s``), so velocity, acceleration and hence tilt are smooth.  Thrust is
+  along body −z only: the body z axis is along −f_n with ``f_n = a_n + (2ω_ie + ω_en) × v
+  − g_n``, and roll/pitch are the tilt that puts it there for the commanded yaw
+  (``z' = R_z(−ψ) z_b = [cos φ sin θ, −sin φ, cos φ cos θ]``).
+* rover (:class:`RoverSegment`): a ground vehicle on terrain; signed speed along body x
+  (negative = reversing), yaw rate (point turns at zero speed), and the terrain's pitch
+  and roll, each a smoothed piecewise-constant command.  ``v_n = V x_b`` as for the car.
 """
 
 from __future__ import annotations
@@ -37,9 +55,17 @@ from mponav import earth
 from mponav.errors import ConfigError
 from mponav.rotation import q_canonical, q_wxyz_from_euler, wrap_pi
 
-__all__ = ["MotionProgram", "Segment", "Trajectory", "generate_trajectory", "smooth_command"]
+__all__ = [
+    "MotionProgram",
+    "MultirotorSegment",
+    "RoverSegment",
+    "Segment",
+    "Trajectory",
+    "generate_trajectory",
+    "smooth_command",
+]
 
-VEHICLES = ("car", "aircraft")
+VEHICLES = ("car", "aircraft", "multirotor", "rover")
 #: Below this speed (m/s) an aircraft cannot bank (ψ' = g tan φ / V is undefined).
 MIN_BANK_SPEED_MPS = 5.0
 
@@ -61,12 +87,50 @@ class Segment:
 
 
 @dataclass(frozen=True)
+class MultirotorSegment:
+    """One piece of a multirotor program (see the module docstring).
+
+    ``speed_mps`` horizontal speed, ``direction_deg`` its direction relative to the nose
+    (0 forward, 90 right, 180 backwards, −90 left), ``climb_mps`` vertical speed (up +),
+    ``yaw_rate_dps`` yaw rate; ``follow_yaw``: the velocity turns with the nose.
+    """
+
+    duration_s: float
+    speed_mps: float = 0.0
+    direction_deg: float = 0.0
+    climb_mps: float = 0.0
+    yaw_rate_dps: float = 0.0
+    follow_yaw: bool = False
+    label: str = ""
+
+
+@dataclass(frozen=True)
+class RoverSegment:
+    """One piece of a rover program: signed speed along body x (negative reverses), yaw
+    rate, and the terrain's pitch (nose up +) and roll (right side down +)."""
+
+    duration_s: float
+    speed_mps: float = 0.0
+    yaw_rate_dps: float = 0.0
+    pitch_deg: float = 0.0
+    roll_deg: float = 0.0
+    label: str = ""
+
+
+_SEGMENT_TYPES = {
+    "car": Segment, "aircraft": Segment, "multirotor": MultirotorSegment, "rover": RoverSegment,
+}
+
+
+@dataclass(frozen=True)
 class MotionProgram:
     """A vehicle, its initial state and its segments.
 
     ``ramp_*_s`` are the widths of the smoothing ramps of each command (s);
     ``roll_per_g_deg`` is the car's outward body roll per g of lateral acceleration and
-    ``camber_roll_deg`` its constant roll (road camber, uneven load).
+    ``camber_roll_deg`` its constant roll (road camber, uneven load).  ``ramp_velocity_s``
+    smooths the velocity (multirotor) or speed (rover) commands; the rover's terrain pitch
+    and roll use ``ramp_pitch_s``.
     """
 
     vehicle: str
@@ -79,21 +143,36 @@ class MotionProgram:
     ramp_pitch_s: float = 3.0
     roll_per_g_deg: float = 4.0
     camber_roll_deg: float = 0.0
+    ramp_velocity_s: float = 4.0
 
     def __post_init__(self):
         if self.vehicle not in VEHICLES:
             raise ConfigError(f"vehicle must be one of {VEHICLES}, got {self.vehicle!r}")
         if not self.segments:
             raise ConfigError("motion program: no segments")
-        for name in ("ramp_accel_s", "ramp_yaw_rate_s", "ramp_bank_s", "ramp_pitch_s"):
+        for name in ("ramp_accel_s", "ramp_yaw_rate_s", "ramp_bank_s", "ramp_pitch_s",
+                     "ramp_velocity_s"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"motion program: {name} must be > 0, got {getattr(self, name)}")
         if self.initial_speed_mps < 0:
             raise ConfigError(f"initial_speed_mps must be >= 0, got {self.initial_speed_mps}")
+        kind = _SEGMENT_TYPES[self.vehicle]
         for i, s in enumerate(self.segments):
-            where = f"segment {i} ({s.label or 'unnamed'})"
+            where = f"segment {i} ({getattr(s, 'label', '') or 'unnamed'})"
+            if not isinstance(s, kind):
+                raise ConfigError(f"{where}: a {self.vehicle} program takes {kind.__name__}s")
             if not s.duration_s > 0:
                 raise ConfigError(f"{where}: duration_s must be > 0, got {s.duration_s}")
+            if kind is MultirotorSegment:
+                if not (0 <= s.speed_mps <= 30 and abs(s.climb_mps) <= 10):
+                    raise ConfigError(
+                        f"{where}: speed_mps must be in [0, 30] and |climb_mps| <= 10")
+                continue
+            if kind is RoverSegment:
+                if abs(s.speed_mps) > 10 or abs(s.pitch_deg) >= 30 or abs(s.roll_deg) >= 30:
+                    raise ConfigError(f"{where}: |speed_mps| must be <= 10 and |pitch_deg|, "
+                                      "|roll_deg| < 30")
+                continue
             if self.vehicle == "car" and s.bank_deg != 0:
                 raise ConfigError(f"{where}: a car segment cannot command bank_deg")
             if self.vehicle == "aircraft" and s.yaw_rate_dps != 0:
@@ -124,7 +203,7 @@ class Trajectory:
     """True motion sampled at ``t`` (s): attitude, NED velocity, geodetic position.
 
     ``euler`` is ``(roll, pitch, yaw)`` with yaw wrapped to (-π, π]; ``yaw_unwrapped`` is
-    the continuous heading.
+    the continuous heading; ``speed`` is ``|v_n|`` (the car's and aircraft's V).
     """
 
     t: np.ndarray
@@ -208,6 +287,8 @@ def generate_trajectory(
         raise ConfigError(f"duration_s must be > 0, got {duration_s}")
     n = round(T * rate_hz) + 1
     t = np.arange(n) / rate_hz
+    if program.vehicle in ("multirotor", "rover"):
+        return _generate_holonomic(program, t, float(lat0), float(lon0), float(alt0))
     b = program.boundaries_s
     seg = program.segments
     deg = np.pi / 180.0
@@ -268,4 +349,102 @@ def generate_trajectory(
     return Trajectory(
         t=t, q_wxyz=q, euler=euler_wrapped, yaw_unwrapped=yaw, speed=speed, v_n=v_n,
         lat=lat, lon=lon, alt=alt, vehicle=program.vehicle,
+    )
+
+
+def _positions(t, v_n, lat0, lon0, alt0):
+    """Geodetic position, the trapezoidal integral of the NED velocity (as above)."""
+    alt = alt0 - cumulative_trapezoid(v_n[:, 2], t, initial=0.0)
+    lat = np.full(len(t), lat0)
+    for _ in range(4):
+        R_N, _ = earth.radii(lat)
+        lat = lat0 + cumulative_trapezoid(v_n[:, 0] / (R_N + alt), t, initial=0.0)
+    _, R_E = earth.radii(lat)
+    lon = lon0 + cumulative_trapezoid(v_n[:, 1] / ((R_E + alt) * np.cos(lat)), t, initial=0.0)
+    return lat, wrap_pi(lon), alt
+
+
+def _blend_weights(t, boundaries_s, ramp_s):
+    """Weights ``w_j(t)`` of the segments (sum 1) and their time derivatives, ``(m, n)``:
+    segment j fades in over the ramp centred on its start and out over the one centred on
+    its end (the first is on from the start, the last continues after the end)."""
+    b = np.asarray(boundaries_s, dtype=float)
+    m = len(b) - 1
+    on = np.ones((m + 1, len(t)))  # on[j]: S of the ramp at boundary j (1 for j = 0)
+    on_rate = np.zeros_like(on)
+    on[m] = 0.0
+    for j in range(1, m):
+        c = np.clip((t - b[j]) / ramp_s + 0.5, 0.0, 1.0)
+        on[j] = _smootherstep(c)
+        on_rate[j] = 30.0 * c**2 * (1.0 - c) ** 2 / ramp_s
+    return on[:-1] - on[1:], on_rate[:-1] - on_rate[1:]
+
+
+def _generate_holonomic(program: MotionProgram, t, lat0, lon0, alt0) -> Trajectory:
+    b = program.boundaries_s
+    seg = program.segments
+    deg = np.pi / 180.0
+    psi0 = program.initial_yaw_deg * deg
+    yaw_rate, dyaw, _ = smooth_command(
+        t, b, [s.yaw_rate_dps * deg for s in seg], program.ramp_yaw_rate_s
+    )
+    yaw = psi0 + dyaw
+
+    if program.vehicle == "rover":
+        speed, _, _ = smooth_command(t, b, [s.speed_mps for s in seg], program.ramp_velocity_s)
+        speed = np.where(np.abs(speed) < 1e-9, 0.0, speed)  # a commanded stop is a stop
+        pitch, _, _ = smooth_command(t, b, [s.pitch_deg * deg for s in seg], program.ramp_pitch_s)
+        roll, _, _ = smooth_command(t, b, [s.roll_deg * deg for s in seg], program.ramp_pitch_s)
+        cp = np.cos(pitch)
+        v_n = speed[:, None] * np.stack([cp * np.cos(yaw), cp * np.sin(yaw), -np.sin(pitch)], -1)
+        lat, lon, alt = _positions(t, v_n, lat0, lon0, alt0)
+    else:
+        # Horizontal velocity: the segments' velocities V_j(t) blended by C² weights.
+        w, w_rate = _blend_weights(t, b, program.ramp_velocity_s)
+        nominal = psi0 + np.concatenate([[0.0], np.cumsum([s.yaw_rate_dps * deg * s.duration_s
+                                                           for s in seg])])
+        v_h = np.zeros((len(t), 2))
+        a_h = np.zeros((len(t), 2))
+        for j, s in enumerate(seg):
+            if s.speed_mps == 0.0:
+                continue
+            if s.follow_yaw:
+                ang = yaw + s.direction_deg * deg
+                V = s.speed_mps * np.stack([np.cos(ang), np.sin(ang)], -1)
+                dV = (s.speed_mps * yaw_rate)[:, None] * np.stack([-np.sin(ang), np.cos(ang)], -1)
+            else:
+                ang = nominal[j] + s.direction_deg * deg
+                V = np.broadcast_to(s.speed_mps * np.array([np.cos(ang), np.sin(ang)]), v_h.shape)
+                dV = 0.0
+            v_h += w[j][:, None] * V
+            a_h += w_rate[j][:, None] * V + w[j][:, None] * dV
+        climb, _, climb_rate = smooth_command(
+            t, b, [s.climb_mps for s in seg], program.ramp_velocity_s
+        )
+        v_n = np.column_stack([v_h, -climb])
+        a_n = np.column_stack([a_h, -climb_rate])
+        lat, lon, alt = _positions(t, v_n, lat0, lon0, alt0)
+        # Thrust only: the specific force is along body −z.
+        rate = 2.0 * earth.omega_ie_n(lat) + earth.omega_en_n(lat, alt, v_n)
+        f_n = a_n + np.cross(rate, v_n) - earth.gravity_n(lat, alt)
+        g = earth.gravity(lat, alt)
+        if (-f_n[:, 2] < 0.3 * g).any():
+            k = int(np.flatnonzero(-f_n[:, 2] < 0.3 * g)[0])
+            raise ConfigError(f"motion program: the multirotor would need less than 0.3 g of "
+                              f"vertical thrust at t = {t[k]:.2f} s (descending too hard)")
+        z_b = -f_n / np.linalg.norm(f_n, axis=1, keepdims=True)
+        cy, sy = np.cos(yaw), np.sin(yaw)
+        # z_b in the heading frame: [cφ sθ, −sφ, cφ cθ]
+        z_x = cy * z_b[:, 0] + sy * z_b[:, 1]
+        z_y = -sy * z_b[:, 0] + cy * z_b[:, 1]
+        roll = np.arcsin(np.clip(-z_y, -1.0, 1.0))
+        pitch = np.arctan2(z_x, z_b[:, 2])
+
+    euler = np.stack([roll, pitch, yaw], -1)
+    q = q_canonical(q_wxyz_from_euler(euler))
+    euler_wrapped = euler.copy()
+    euler_wrapped[:, 2] = wrap_pi(yaw)
+    return Trajectory(
+        t=t, q_wxyz=q, euler=euler_wrapped, yaw_unwrapped=yaw, speed=np.linalg.norm(v_n, axis=1),
+        v_n=v_n, lat=lat, lon=lon, alt=alt, vehicle=program.vehicle,
     )
