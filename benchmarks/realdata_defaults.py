@@ -154,7 +154,6 @@ def _mean(rs, k):
 
 
 def _print(rows, methods):
-    keys = ("total",) 
     print(f"{'dataset':<12} {'log':<9} {'method':<8} {'roll':>7} {'pitch':>7} {'heading':>8} {'total':>7}")
     for ds, by_m in rows.items():
         logs = [r["log"] for r in next(iter(by_m.values()))]
@@ -178,7 +177,6 @@ def _print(rows, methods):
                         parts.append(f"{k} best/vqf {best / figs['vqf'][k]:.2f} "
                                      f"mpo/ekf {figs['mpo'][k] / figs['ekf'][k]:.2f}")
                 print(f"{'':<12} {'':<9} ratios   " + "; ".join(parts))
-    del keys
 
 
 if __name__ == "__main__":

@@ -539,9 +539,8 @@ def course_ok(s, p, speed):
         return speed >= p[P_COURSE_MIN_SPEED]
     err = math.nan
     if s[S_YAW_OK] == YAW_FROM_MAG and p[P_CV_MAG] > 0.0:
-        q = s[S_Q : S_Q + 4]
-        psi = math.atan2(2.0 * (q[0] * q[3] + q[1] * q[2]), 1.0 - 2.0 * (q[2] ** 2 + q[3] ** 2))
-        err = math.atan2(s[S_VN_FIX + 1], s[S_VN_FIX]) - psi
+        course = math.atan2(s[S_VN_FIX + 1], s[S_VN_FIX])
+        err = course_innovation(dcm_from_quat(s[S_Q : S_Q + 4]), course)[0]
     return cv_fix(s[S_CV : S_CV + CV_SIZE], s[S_T_FIX], s[S_VN_FIX : S_VN_FIX + 3],
                   s[S_T_FIX_PREV], s[S_VN_PREV : S_VN_PREV + 3], p[P_COURSE_MIN_SPEED],
                   p[P_CV_TOL], p[P_CV_SIGV], p[P_CV_AMIN], p[P_CV_BETA], p[P_CV_NEVID],
@@ -589,9 +588,10 @@ def rotate_lowpass(s, C_old, C_new):
 
 
 @njit(cache=True)
-def course_realign(s, p):
-    """True when this GPS course should set the heading outright: no heading yet, or
-    the heading came from the magnetometer only and the course is the better source."""
+def course_realign(s, p, nu):
+    """True when this GPS course (innovation ``nu``, :func:`course_meas`) should set the
+    heading outright: no heading yet, or the heading came from the magnetometer only and
+    the course is the better source."""
     if s[S_YAW_OK] == 0.0:
         return True
     if not (p[P_COURSE_REALIGN] > 0.0 and s[S_YAW_OK] == YAW_FROM_MAG
@@ -602,10 +602,7 @@ def course_realign(s, p):
     # with the course test on, a magnetometer heading that agrees with the course (within
     # the test's crab tolerance) is filtered, not replaced: a crab of a few degrees
     # (wind, sideslip) must not become the heading outright
-    q = s[S_Q : S_Q + 4]
-    psi = math.atan2(2.0 * (q[0] * q[3] + q[1] * q[2]), 1.0 - 2.0 * (q[2] ** 2 + q[3] ** 2))
-    d = math.atan2(s[S_VN_FIX + 1], s[S_VN_FIX]) - psi
-    return abs(math.atan2(math.sin(d), math.cos(d))) > p[P_CV_BETA]
+    return abs(nu) > p[P_CV_BETA]
 
 
 @njit(cache=True)

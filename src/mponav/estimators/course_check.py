@@ -44,6 +44,8 @@ import math
 import numpy as np
 from numba import njit
 
+from mponav.models.ahrs import wrap
+
 __all__ = [
     "CV_SIZE",
     "cv_accumulate",
@@ -91,16 +93,12 @@ def cv_accumulate(cv, C_nb, f_b, omega_b, dt):
         cv[CV_GYAW] += w_d * dt
     fn = C_nb[0, 0] * f_b[0] + C_nb[0, 1] * f_b[1] + C_nb[0, 2] * f_b[2]
     fe = C_nb[1, 0] * f_b[0] + C_nb[1, 1] * f_b[1] + C_nb[1, 2] * f_b[2]
-    psi = math.atan2(C_nb[1, 0], C_nb[0, 0])
-    c, s = math.cos(psi), math.sin(psi)
+    # (cos ψ, sin ψ) of the body x axis's heading, as in models.ahrs.course_innovation
+    h = math.hypot(C_nb[0, 0], C_nb[1, 0])
+    c, s = (C_nb[0, 0] / h, C_nb[1, 0] / h) if h > 0.0 else (1.0, 0.0)
     cv[CV_AX] += c * fn + s * fe
     cv[CV_AY] += -s * fn + c * fe
     cv[CV_AN] += 1.0
-
-
-@njit(cache=True)
-def _wrap(a):
-    return math.atan2(math.sin(a), math.cos(a))
 
 
 @njit(cache=True)
@@ -140,7 +138,7 @@ def cv_fix(cv, t, v_n, t_prev, v_prev, min_speed, tol, sigma_v, a_min, beta_tol,
     fast_chain = t - cv[CV_T] <= max_gap
     if fast_chain:
         # check 1: course and gyro heading turn together
-        d = _wrap((course - cv[CV_COURSE]) - (cv[CV_GYAW] - cv[CV_GYAW_FIX]))
+        d = wrap((course - cv[CV_COURSE]) - (cv[CV_GYAW] - cv[CV_GYAW_FIX]))
         noise = 3.0 * math.sqrt(2.0) * sigma_v / speed
         if abs(d) > tol + noise:
             cv[CV_TURN_FAIL] += 1.0
@@ -192,7 +190,7 @@ def cv_fix(cv, t, v_n, t_prev, v_prev, min_speed, tol, sigma_v, a_min, beta_tol,
     # consecutive fast fixes that also turned together) is evidence too: a vehicle
     # flying sideways or backwards is 90° or 180° off, and it lets a car or an aircraft
     # use the course before its first acceleration
-    if math.isfinite(psi_mag_err) and abs(_wrap(psi_mag_err)) < beta_tol:
+    if math.isfinite(psi_mag_err) and abs(wrap(psi_mag_err)) < beta_tol:
         cv[CV_MAG_RUN] += 1.0
         if cv[CV_MAG_RUN] >= n_evidence and cv[CV_EVID] < n_evidence:
             cv[CV_EVID] = n_evidence

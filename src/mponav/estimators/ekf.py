@@ -112,7 +112,7 @@ def ekf_step(s, P, p, t, gyr, acc, mags, gps):
         core.core_gps_fix(s, gps[i, 0], gps[i, 1:4], C)
         if core.course_ok(s, p, gps[i, 5]):
             nu, H, r, _ = core.course_meas(s, p, t, C, gps[i, 4])
-            if core.course_realign(s, p):
+            if core.course_realign(s, p, nu):
                 _heading_reset(s, P, nu, r, core.YAW_FROM_COURSE)
                 C = dcm_from_quat(s[core.S_Q : core.S_Q + 4])
                 continue
@@ -284,7 +284,7 @@ def ekf_reference_run(log, params: AhrsParams | None = None) -> np.ndarray:
             core.core_gps_fix.py_func(s, row[0], row[1:4], C)
             if core.course_ok.py_func(s, p, row[5]):
                 nu, H, r, _ = core.course_meas.py_func(s, p, t[k], C, row[4])
-                if core.course_realign.py_func(s, p):
+                if core.course_realign.py_func(s, p, nu):
                     _heading_reset.py_func(s, P, nu, r, core.YAW_FROM_COURSE)
                     C = m.dcm_from_quat.py_func(s[0:4])
                     continue

@@ -267,7 +267,7 @@ def mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps):
             nu, H, r, dtc = core.course_meas(s, p, t, C, gps[i, 4])
             gs[G_HC_NOW] = H[0, 0]
             gs[G_HC_NOW + 1] = H[0, 1]
-            if core.course_realign(s, p):
+            if core.course_realign(s, p, nu):
                 core.yaw_reset(s, nu, core.YAW_FROM_COURSE)
                 C = model.dcm_from_quat(s[core.S_Q : core.S_Q + 4])
                 continue
