@@ -115,7 +115,7 @@ def data_dir(explicit=None) -> Path:
     raise LogFormatError(
         None,
         f"no data directory: pass one explicitly, or set the environment variable {ENV_VAR} "
-        f"to the folder holding broad/, ansfl-quadrotor/, comma2k19/, px4-ulog/, xio-fusion/ "
+        f"to the folder holding {', '.join(sorted({d['folder'] + '/' for d in DATASETS.values()}))} "
         f"(looked for {p})",
     )
 
