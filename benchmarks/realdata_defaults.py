@@ -13,7 +13,7 @@ on roll and pitch only.  The peers get the same sensors as mponav's methods (9-D
 magnetometer is used, 6-D where it is not), at their documented defaults.
 
     python3 benchmarks/realdata_defaults.py [--data DIR] [--methods ekf,mpo,vqf]
-        [--only broad,ansfl,...] [--param KEY=VALUE ...] [--json FILE] [--gps-off]
+        [--only broad,ansfl,...] [--profile NAME] [--param KEY=VALUE ...] [--json FILE] [--gps-off]
 
 Prints one table: per dataset and method the three figures, and the ratios that the
 acceptance asks for (best of ekf/mpo over VQF, MPO over EKF).
@@ -98,6 +98,7 @@ def main(argv=None) -> int:
     ap.add_argument("--data", default=None)
     ap.add_argument("--methods", default="ekf,mpo,vqf")
     ap.add_argument("--only", default=None, help="comma-separated datasets")
+    ap.add_argument("--profile", default=None, help="a named profile for ekf/mpo (experiments)")
     ap.add_argument("--param", action="append", default=[], help="KEY=VALUE for ekf/mpo (experiments)")
     ap.add_argument("--gps-off", action="store_true", help="drop the GPS stream (a check)")
     ap.add_argument("--json", default=None)
@@ -105,6 +106,11 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     methods = a.methods.split(",")
     over = dict(_parse_param(p) for p in a.param)
+    prof = {}
+    if a.profile:
+        from mponav.profiles import get_profile
+
+        prof = {m: get_profile(a.profile).for_method(m) for m in ("ekf", "mpo")}
     only = set(a.only.split(",")) if a.only else None
     rows: dict[str, dict[str, list[dict]]] = {}
     t_start = time.perf_counter()
@@ -130,9 +136,10 @@ def main(argv=None) -> int:
             continue
         if a.gps_off:
             log.gps = None
-        uses_mag = log.mag is not None and over.get("use_mag", True) not in (False, 0, "false")
+        use_mag = over.get("use_mag", prof.get("ekf", {}).get("use_mag", True))
+        uses_mag = log.mag is not None and use_mag not in (False, 0, "false")
         for m in methods:
-            kw = {} if m.startswith("vqf") or m in ("fusion", "madgwick") else dict(over)
+            kw = {} if m.startswith("vqf") or m in ("fusion", "madgwick") else {**prof.get(m, {}), **over}
             if m.startswith("vqf") and not uses_mag:
                 kw = {"use_mag": False}
             try:

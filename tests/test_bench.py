@@ -214,7 +214,8 @@ def test_profiles_do_not_change_the_global_defaults():
 
     est = bench.make_bench_estimators("car", ["ekf"])["ekf"]
     assert est.params == AhrsParams().replace(**bench.CAR_PARAMS["ekf"])
-    assert AhrsParams().acc_lowpass_s == 0.0  # the profile did not leak into the defaults
+    # the profile did not leak into the defaults
+    assert AhrsParams().acc_lowpass_s != bench.CAR_PARAMS["ekf"]["acc_lowpass_s"]
     b = bench.make_bench_estimators("broad", ["ekf"])["ekf"]
     assert b.params == AhrsParams().replace(**bench.BROAD_PARAMS["ekf"])
 
@@ -271,3 +272,15 @@ def test_car_bench_runs_every_method():
     for r in res["trials"][trial].values():
         assert r["roll"]["n"] > 500 and np.isfinite(r["yaw"]["rmse_deg"])
     assert "yaw" in bench.format_bench(res)
+
+
+def test_peers_get_the_same_sensors_as_mponav():
+    """Fair peers: where the profile leaves the magnetometer out of every mponav method
+    (the car), the peers run 6-D; otherwise 9-D."""
+    pytest.importorskip("vqf")
+    from mponav.evaluation.bench import make_bench_estimators
+
+    car = make_bench_estimators("car", ["ekf", "mpo", "vqf"])
+    assert car["vqf"].use_mag is False
+    assert make_bench_estimators("car", ["ekf", "vqf"], {"ekf": {}})["vqf"].use_mag is True
+    assert make_bench_estimators("broad", ["ekf", "vqf"])["vqf"].use_mag is True

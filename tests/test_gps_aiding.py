@@ -110,7 +110,7 @@ def test_slow_fixes_give_no_heading_and_reset_the_evidence():
 
 # ---- the filters on the simulated vehicles --------------------------------------------------
 
-#: the course test and the acceleration compensation that follows it (profile all-vehicles)
+#: the course test and the acceleration compensation that follows it (the defaults)
 CHECKED = {"course_check": True, "acc_compensation": "auto"}
 
 def _mae(est, log):
@@ -143,12 +143,11 @@ def test_course_is_used_only_when_along_x_on_simulated_vehicles(sim_logs, scenar
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("scenario", ["multirotor", "rover"])
-@pytest.mark.parametrize("method", [
-    "ekf",
-    pytest.param("mpo", marks=pytest.mark.xfail(strict=True, reason=(
-        "open (issue 10/11): the MPO's tilt or heading on the simulated multirotor and "
-        "rover is worse with GPS than without"))),
+@pytest.mark.parametrize(("method", "scenario"), [
+    ("ekf", "multirotor"), ("ekf", "rover"), ("mpo", "multirotor"),
+    pytest.param("mpo", "rover", marks=pytest.mark.xfail(strict=True, reason=(
+        "open (issue 10/11): the MPO's heading on the simulated rover is worse with the "
+        "GPS course than without it"))),
 ])
 def test_gps_never_makes_tilt_worse_on_simulated_vehicles(sim_logs, scenario, method):
     """With GPS, roll and pitch at least as good as without it (a 5 % + 0.02° allowance for

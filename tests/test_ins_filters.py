@@ -147,12 +147,20 @@ def test_still_start_alignment_takes_the_gyro_bias():
 @pytest.mark.parametrize("cls", [InsEkf, InsMpo])
 def test_course_aid_improves_the_heading(cls, car):
     """The course heading channel against the same filter without it, on the simulated car
-    (velocity along the body x axis); the first course replaces the magnetometer heading."""
+    (velocity along the body x axis); without the course test the first course replaces the
+    magnetometer heading, with it (default) a magnetometer heading that agrees with the
+    course within ``course_check_crab_rad`` is filtered instead."""
     log, ests = car
     on = ests[cls.name]
     off = cls.from_options(course_aid=False).run(log)
     assert on.info["counts"]["course_updates"] > 200 and off.info["counts"]["course_updates"] == 0
-    assert on.info["counts"]["yaw_resets_from_course"] == 1  # realigned from the magnetometer
+    # changed with the course test (course_check, default True): this pinned the blind
+    # replacement of the magnetometer heading by the first course; the simulated
+    # magnetometer is within a few degrees of the course, so the course is now filtered in
+    # (no reset); the old replacement is still pinned with course_check=False
+    assert on.info["counts"]["yaw_resets_from_course"] == 0
+    blind = cls.from_options(course_check=False).run(log)
+    assert blind.info["counts"]["yaw_resets_from_course"] == 1  # realigned from the magnetometer
     assert off.info["counts"]["yaw_resets_from_course"] == 0
     yaw_on, yaw_off = _mae(on, log.reference)[2], _mae(off, log.reference)[2]
     assert yaw_on < 0.8 * yaw_off, (yaw_on, yaw_off)
@@ -333,15 +341,21 @@ def test_cli_run_writes_position_columns_and_compare_reports_them(tmp_path):
 
 @pytest.mark.parametrize("cls", [InsEkf, InsMpo])
 def test_moving_start_aligns_on_the_course_and_gps_acceleration(cls):
-    """Start while pulling away at 1.9 m/s² (no still alignment): heading from the GPS
-    course, levelling with the GPS acceleration removed (else the pitch is off by ~11°)."""
+    """Start while pulling away at 1.9 m/s² (no still alignment): levelling with the GPS
+    acceleration removed (else the pitch is off by ~11°); heading from the GPS course
+    without the course test, from the magnetometer with it (the test has no data yet)."""
     log = simulate("car", seed=6, duration_s=100.0).slice_time(14.0, 100.0)
-    est = cls().run(log)
-    assert est.info["counts"]["yaw_resets_from_course"] == 1
-    k = int(np.flatnonzero(np.isfinite(est.q_wxyz[:, 0]))[0])
-    err0 = np.degrees(np.abs(est.euler()[k] - log.reference.euler()[k]))
-    assert err0[1] < 2.0 and err0[2] < 5.0  # pitch, yaw at alignment
-    assert nav_metrics(est, log.reference)["horizontal_m"]["rmse"] < _gps_sigma(log)
+    # changed with the course test (course_check, default True): this pinned the yaw
+    # taken blindly from the course at a moving start; that is still pinned with
+    # course_check=False, and by default the heading comes from the magnetometer (no yaw
+    # reset) and the GPS acceleration is resolved with it, with the same bounds
+    for kw, resets in (({"course_check": False}, 1), ({}, 0)):
+        est = cls.from_options(**kw).run(log)
+        assert est.info["counts"]["yaw_resets_from_course"] == resets, kw
+        k = int(np.flatnonzero(np.isfinite(est.q_wxyz[:, 0]))[0])
+        err0 = np.degrees(np.abs(est.euler()[k] - log.reference.euler()[k]))
+        assert err0[1] < 2.0 and err0[2] < 5.0, (kw, err0)  # pitch, yaw at alignment
+        assert nav_metrics(est, log.reference)["horizontal_m"]["rmse"] < _gps_sigma(log)
 
 
 def test_mpo_margin_design_and_schedule():

@@ -5,6 +5,7 @@ the keyword arguments of :func:`mponav.estimators.make_estimator`.
 Profiles (:data:`PROFILES`) are per-method overrides of the documented defaults::
 
     default     no overrides: the parameter dataclasses' defaults, one set for every vehicle
+    sim-vehicle the simulated car/aircraft noise model (the defaults before the one set)
     broad       hand-held IMU indoors, calibrated magnetometer (tuned on BROAD, in-sample)
     multirotor  the ANSFL quadrotor flight (in-sample)
     car         the comma2k19 car segment (in-sample)
@@ -59,6 +60,7 @@ __all__ = [
     "FLIGHT_PARAMS",
     "PROFILES",
     "ParamInfo",
+    "SIM_VEHICLE_PARAMS",
     "Profile",
     "Selection",
     "UNIT_SUFFIXES",
@@ -83,7 +85,8 @@ AUTO = "auto"
 #: EKF/MPO parameters for every BROAD trial (no per-trial tuning); see :data:`BROAD_TUNING`.
 #: BROAD is a hand-held IMU indoors with no GPS and a calibrated magnetometer: what matters
 #: are the gravity and magnetometer noise and the magnetic disturbance checks.  The same
-#: set for both methods (one noise model); the global defaults (car/flight) are untouched.
+#: set for both methods (one noise model).  The one default set (issue 10) shares all of it
+#: but the 2 s low-pass (the default is 1 s).
 _BROAD_AHRS = {
     # no inflation of the gravity σ by the ‖f‖ mismatch: hand-held translation back and forth
     # averages out, and the inflation let the tilt drift for seconds at a time
@@ -160,6 +163,22 @@ CAR_PARAMS: dict[str, dict] = {"ekf": dict(_CAR_AHRS), "mpo": dict(_CAR_AHRS),
                                # the INS filters: the same reason for leaving out the magnetometer
                                "ins-ekf": {"use_mag": False}, "ins-mpo": {"use_mag": False}}
 
+#: the simulator's vehicles (car, fixed-wing): the defaults before the one set of
+#: benchmarks/choose_default.py, tuned on the simulated car and flight (issues 2-3).  The
+#: paper's tables are reproduced with it (tests/test_ekf.py, tests/test_mpo.py)
+SIM_VEHICLE_PARAMS: dict = {
+    "gyro_bias_rw_rad_s_sqrt_s": math.radians(0.007) / math.sqrt(100.0) * 2.0,
+    "acc_sigma_m_s2": 0.3,
+    "acc_norm_adapt": 3.0,
+    "mag_heading_sigma_rad": math.radians(20.0),
+    "mag_norm_tol": 0.25,
+    "mag_dip_tol_rad": math.radians(10.0),
+    "acc_compensation": "body-velocity",
+    "acc_lowpass_s": 0.0,
+    "gravity_heading": True,
+    "course_check": False,
+}
+
 for _table in (BROAD_PARAMS, FLIGHT_PARAMS, CAR_PARAMS):
     # the paper's fixed-design MPO runs on the MPO's noise model
     if "mpo" in _table:
@@ -197,16 +216,13 @@ PROFILES: dict[str, Profile] = {
     "car": Profile("car", "car with a windshield phone IMU and 1 Hz GPS: no magnetometer "
                    "(the car body disturbs it)", "comma2k19 Example_1 (in-sample)",
                    CAR_PARAMS, ("car",)),
-    # the candidate for the one default (docs/results.md §0): the BROAD noise model with
-    # the course test; better than the defaults on BROAD, ANSFL, PX4, both ArduCopter
-    # flights, Husky and NEU, worse on comma2k19 and on the simulated fixed-wing's roll
-    "all-vehicles": Profile("all-vehicles", "candidate one set for every vehicle: the BROAD "
-                            "noise model (2 s navigation-frame low-pass, tight magnetic "
-                            "disturbance checks) with the course test",
-                            "values from BROAD (in-sample there); chosen over the defaults "
-                            "by looking at every real log and the simulator",
-                            {m: {**v, "course_check": True, "acc_compensation": "auto"}
-                             for m, v in BROAD_PARAMS.items()}, ("broad",)),
+    # the simulator's own noise model: the defaults before the one set was chosen
+    # (docs/results.md §0), right for the simulated car and aircraft it was tuned on
+    "sim-vehicle": Profile("sim-vehicle", "the simulated vehicles' noise model (ADIS16407-class "
+                           "IMU, 1 Hz GPS, a car or an aircraft: every fast course is a heading)",
+                           "the project's simulated car and flight (in-sample there)",
+                           {m: dict(SIM_VEHICLE_PARAMS) for m in ("ekf", "mpo", "mpo-paper")},
+                           ("sim",)),
 }
 
 #: the profile each benchmark dataset was tuned with (``mponav bench --profile`` picks it)

@@ -18,7 +18,14 @@ import numpy as np
 from numba import njit
 
 from mponav.errors import ConfigError
-from mponav.estimators.course_check import CV_SIZE, CV_VALID, cv_accumulate, cv_fix, cv_reset
+from mponav.estimators.course_check import (
+    CV_SIZE,
+    CV_VALID,
+    cv_accumulate,
+    cv_decided,
+    cv_fix,
+    cv_reset,
+)
 from mponav.models.ahrs import (
     course_innovation,
     dcm_from_quat,
@@ -125,7 +132,9 @@ P_REST_GYR = 37
 P_REST_ACC = 38
 P_REST_MIN_S = 39
 P_CV_MAG = 40
-PARAM_SIZE = 41
+P_GRAV_YAW = 41
+P_BIAS_MAX = 42
+PARAM_SIZE = 43
 
 YAW_FROM_MAG = 1.0
 YAW_FROM_COURSE = 2.0
@@ -137,39 +146,41 @@ ACC_COMP_MODES = {"off": 0, "body-velocity": 1, "gps-difference": 2, "auto": 3}
 class AhrsParams:
     """Noise model and options shared by the AHRS estimators (SI units; names say so).
 
-    The noise defaults describe an ADIS16407-class IMU on a car or aircraft with a 1 Hz
-    GPS; the course test and the IMU rest detection make them safe on vehicles that do
-    not move along their x axis.  The candidate one-set-for-all-vehicles (profile
-    ``all-vehicles``) and its figures on every real log: ``docs/results.md`` §0,
-    ``benchmarks/realdata_defaults.py``.
+    The defaults are one set for every vehicle (hand-held, car, multirotor, fixed-wing,
+    rover), chosen on every real log we have and the four simulated vehicles by
+    ``benchmarks/choose_default.py`` (a grid of 72 sets, with a leave-one-dataset-out
+    check); figures: ``docs/results.md`` §0.  The course test and the IMU rest detection
+    make them safe on vehicles that do not move along their x axis.  The simulated
+    vehicles' own noise model (ADIS16407-class IMU) is the profile ``sim-vehicle``.
     """
 
     #: gyro angle random walk (white rate noise), rad/√s  (2 °/√h)
     gyro_arw_rad_sqrt_s: float = math.radians(2.0) / 60.0
-    #: gyro bias random walk, rad/s/√s (a bias wandering ~0.007 °/s over ~100 s)
-    gyro_bias_rw_rad_s_sqrt_s: float = math.radians(0.007) / math.sqrt(100.0) * 2.0
+    #: gyro bias random walk, rad/s/√s (a bias wandering ~0.0014 °/s over ~100 s; the grid
+    #: of benchmarks/choose_default.py chose it over 10× and 100× this)
+    gyro_bias_rw_rad_s_sqrt_s: float = math.radians(0.007) / math.sqrt(100.0) * 2.0 * 0.1
     #: std of one gravity measurement (averaged accelerometer), m/s²: vibration plus the
     #: part of the vehicle acceleration the compensation misses
-    acc_sigma_m_s2: float = 0.3
+    acc_sigma_m_s2: float = 0.2
     #: inflation of the gravity measurement std per m/s² of mismatch between ‖f_b‖ and ‖f_n‖
-    acc_norm_adapt: float = 3.0
+    #: (0: off; 3 lost to 0 in every pairing of the default-choice grid: the low-pass of
+    #: ``acc_lowpass_s`` does that job without letting the tilt drift)
+    acc_norm_adapt: float = 0.0
     #: accelerometer samples averaged into one gravity update
     acc_update_every: int = 2
-    #: std of one magnetic heading measurement, rad.  Large on purpose: an uncalibrated
-    #: magnetometer on a vehicle is off by up to tens of degrees, heading-dependent
-    #: (hard/soft iron); with a calibration (``--mag-cal``) it can be lowered
-    mag_heading_sigma_rad: float = math.radians(20.0)
+    #: std of one magnetic heading measurement, rad (an uncalibrated magnetometer on a
+    #: vehicle is off by up to tens of degrees; the tight disturbance checks below and the
+    #: course test catch the worst of it; 10° beat 20° in the default-choice grid)
+    mag_heading_sigma_rad: float = math.radians(10.0)
     #: std of one GPS course measurement, rad (sideslip and crab included)
     course_sigma_rad: float = math.radians(1.0)
     #: GPS course is used only above this horizontal speed, m/s
     course_min_speed_m_s: float = 5.0
     #: test from the data whether the course is a heading (the vehicle moves along its
     #: body x axis: :mod:`mponav.estimators.course_check`) and use it only while it is;
-    #: False (default for now: the simulator's pinned car/flight acceptance needs the
-    #: course from the first fix) trusts every course above ``course_min_speed_m_s``,
-    #: which is right only for a car or an aircraft; the ``all-vehicles`` and
-    #: ``multirotor`` profiles switch the test on
-    course_check: bool = False
+    #: False trusts every course above ``course_min_speed_m_s``, which is right only for
+    #: a car or an aircraft
+    course_check: bool = True
     #: the course and the gyro heading must turn together within this between fixes, rad
     course_check_tol_rad: float = math.radians(10.0)
     #: GPS velocity noise per axis for the course noise ``σ_v/|v|`` in that test, m/s
@@ -193,8 +204,8 @@ class AhrsParams:
     declination_rad: float = float("nan")
     #: a magnetometer sample whose norm departs from the reference by more than this
     #: fraction, or whose dip departs by more than ``mag_dip_tol_rad``, is skipped
-    mag_norm_tol: float = 0.25
-    mag_dip_tol_rad: float = math.radians(10.0)
+    mag_norm_tol: float = 0.05
+    mag_dip_tol_rad: float = math.radians(3.0)
     #: reference field norm (log's unit) and dip (rad); NaN = learned from the first samples
     mag_ref_norm: float = float("nan")
     mag_ref_dip_rad: float = float("nan")
@@ -206,9 +217,13 @@ class AhrsParams:
     #: vehicle-acceleration compensation of the gravity measurement from GPS velocity:
     #: "body-velocity" (velocity fixed in body axes between fixes: cars, aircraft),
     #: "gps-difference" (finite differences of GPS velocity: multirotors), "off", or
-    #: "auto": body-velocity while the course test (``course_check``) finds the vehicle
-    #: moving along its body x axis, GPS differences otherwise
-    acc_compensation: str = "body-velocity"
+    #: "auto" (default): body-velocity while the course test (``course_check``) finds the
+    #: vehicle moving along its body x axis, GPS differences while it finds the vehicle
+    #: moving sideways or backwards, and while it has no evidence either way (slow, just
+    #: started, no acceleration yet) no horizontal compensation but a gravity σ widened by
+    #: the GPS horizontal acceleration: with a heading that may be far off (a magnetometer
+    #: disturbed by a car body), the acceleration resolved with it would tilt the estimate
+    acc_compensation: str = "auto"
     #: initial std of tilt, yaw (rad) and gyro bias (rad/s)
     P0_tilt_rad: float = math.radians(5.0)
     P0_yaw_rad: float = math.radians(20.0)
@@ -243,9 +258,17 @@ class AhrsParams:
     #: (``C_nb f_b``, and the same low-pass of its prediction) before the gravity update,
     #: as VQF does: short accelerations that average out (a hand-held sensor shaken, a
     #: vehicle without GPS, a multirotor's braking that 1 Hz GPS resolves poorly) stop
-    #: tilting the estimate.  0 (default): the block-averaged accelerometer is used
-    #: directly (the candidate all-vehicle set, profile ``all-vehicles``, uses 2 s)
-    acc_lowpass_s: float = 0.0
+    #: tilting the estimate.  0: the block-averaged accelerometer is used directly
+    #: (1 s beat 0 and 2 s in the default-choice grid; BROAD alone prefers 2 s)
+    acc_lowpass_s: float = 1.0
+    #: let the gravity update correct the heading too: with a compensated horizontal
+    #: acceleration the specific force depends on the heading, so an error in that
+    #: acceleration (1 Hz GPS differences lag a multirotor's manoeuvres) turns the heading
+    gravity_heading: bool = False
+    #: the gyro bias estimate is clipped to ± this per axis, rad/s (VQF's ``biasClip``, 2 °/s):
+    #: a heading source that disagrees with the gyro for long (a magnetometer tens of degrees
+    #: off in a car) must not be explained as a bias of several degrees per second
+    gyro_bias_max_rad_s: float = math.radians(2.0)
 
     def __post_init__(self):
         if self.acc_compensation not in ACC_COMP_MODES:
@@ -309,6 +332,8 @@ class AhrsParams:
         p[P_REST_ACC] = self.rest_acc_m_s2
         p[P_REST_MIN_S] = self.rest_min_s
         p[P_CV_MAG] = float(self.course_check_mag_agree)
+        p[P_GRAV_YAW] = float(self.gravity_heading)
+        p[P_BIAS_MAX] = self.gyro_bias_max_rad_s
         return p
 
 
@@ -421,6 +446,15 @@ def gravity_innovation(s, p, t, C_nb):
     s[S_ACC_T] = t
     omega = s[S_GYR : S_GYR + 3] - s[S_B : S_B + 3]
     f_n = vehicle_acceleration_n(s, p, t, C_nb, omega)
+    sig_extra = 0.0
+    if p[P_ACC_COMP] == 3.0 and cv_decided(s[S_CV : S_CV + CV_SIZE]) == 0.0:
+        # auto, and the data have not shown yet whether the vehicle moves along its x
+        # axis: the heading may be far off (a magnetometer disturbed by a car body), and
+        # the GPS acceleration resolved with a wrong heading tilts the estimate.  Leave
+        # the horizontal acceleration out and widen the gravity σ by its size instead.
+        sig_extra = math.sqrt(f_n[0] ** 2 + f_n[1] ** 2)
+        f_n[0] = 0.0
+        f_n[1] = 0.0
     f_n[2] -= p[P_G]
     if p[P_ACC_LP_TAU] > 0.0:
         # low-pass both sides in NED; apply_correction keeps the measured side consistent
@@ -436,12 +470,12 @@ def gravity_innovation(s, p, t, C_nb):
             s[S_PLP : S_PLP + 3] += a * (f_n - s[S_PLP : S_PLP + 3])
         f_b = C_nb.T @ s[S_FLP : S_FLP + 3]
         f_n = s[S_PLP : S_PLP + 3].copy()
-    h, H = gravity_measurement(C_nb, f_n)
+    h, H = gravity_measurement(C_nb, f_n, p[P_GRAV_YAW] == 0.0)
     nu = f_b - h
     mismatch = math.sqrt(f_b[0] ** 2 + f_b[1] ** 2 + f_b[2] ** 2) - math.sqrt(
         f_n[0] ** 2 + f_n[1] ** 2 + f_n[2] ** 2
     )
-    sig = p[P_SIG_ACC] + p[P_ACC_ADAPT] * abs(mismatch)
+    sig = p[P_SIG_ACC] + p[P_ACC_ADAPT] * abs(mismatch) + sig_extra
     return nu, H, sig * sig, dt, f_n
 
 
@@ -572,11 +606,20 @@ def course_meas(s, p, t, C_nb, course):
 def yaw_reset(s, nu, source=YAW_FROM_MAG):
     """First heading source after a start without one (or the first course after a
     magnetometer-only heading, see :func:`course_realign`): jump the yaw instead of
-    filtering."""
+    filtering.  Returns the body-axis unit vector of the vertical when the gyro bias
+    about it was dropped (a course replacing a magnetometer heading), else zeros."""
     C_old = dcm_from_quat(s[S_Q : S_Q + 4])
+    d_b = np.zeros(3)
+    if s[S_YAW_OK] == YAW_FROM_MAG and source == YAW_FROM_COURSE:
+        # the bias about the vertical was learned from the heading that is now found wrong
+        # (the filter explained the disagreement of that heading with the gyro and the
+        # accelerations as a drift): forget it
+        d_b = C_old[2, :].copy()
+        s[S_B : S_B + 3] -= (s[S_B : S_B + 3] @ d_b) * d_b
     s[S_Q : S_Q + 4] = rotate_yaw(s[S_Q : S_Q + 4].copy(), nu)
     s[S_YAW_OK] = source
     rotate_lowpass(s, C_old, dcm_from_quat(s[S_Q : S_Q + 4]))
+    return d_b
 
 
 @njit(cache=True)
@@ -606,11 +649,15 @@ def course_realign(s, p, nu):
 
 
 @njit(cache=True)
-def apply_correction(s, dx):
-    """Inject an error-state correction into the nominal state; returns the new ``C_nb``."""
+def apply_correction(s, p, dx):
+    """Inject an error-state correction into the nominal state (the bias clipped to
+    ``gyro_bias_max_rad_s``); returns the new ``C_nb``."""
     lowpass = s[S_LP_INIT] > 0.0  # the old attitude is needed only to rotate the low-pass
     C_old = dcm_from_quat(s[S_Q : S_Q + 4]) if lowpass else np.empty((3, 3))
     q, b = inject_error(s[S_Q : S_Q + 4].copy(), s[S_B : S_B + 3].copy(), dx)
+    bmax = p[P_BIAS_MAX]
+    for i in range(3):
+        b[i] = min(max(b[i], -bmax), bmax)
     s[S_Q : S_Q + 4] = q
     s[S_B : S_B + 3] = b
     C = dcm_from_quat(q)

@@ -139,7 +139,36 @@ def prepare_run(params, log, mag_cal=None):
         params, sigma_note = calibrated_mag_sigma(params, log, mag_cal)
         if sigma_note:
             notes.append(sigma_note)
+        params, tol_note = heading_cal_tolerances(params, mag_cal)
+        if tol_note:
+            notes.append(tol_note)
     return params, notes, log
+
+
+#: Disturbance tolerances (norm fraction, dip rad) used with a heading-only calibration.
+HEADING_CAL_MAG_TOL = (0.25, math.radians(10.0))
+
+
+def heading_cal_tolerances(params, mag_cal):
+    """A harmonic calibration (fixed or online) corrects the heading, not the vector: the
+    field's norm and dip still swing with the heading by the hard and soft iron, so the
+    default disturbance checks (5 %, 3°, for a vector that is either calibrated or
+    undisturbed) would reject most of the calibrated readings (simulated car, EKF heading
+    without course 0.30° with these tolerances against 1.81° with the defaults).  The
+    checks are widened to :data:`HEADING_CAL_MAG_TOL` unless the user set them.
+    Returns ``(params, note or "")``."""
+    from mponav.calibration import HarmonicCalibration
+
+    if not (isinstance(mag_cal, HarmonicCalibration) or mag_cal == ONLINE_HARMONIC):
+        return params, ""
+    d = type(params)()
+    if (params.mag_norm_tol, params.mag_dip_tol_rad) != (d.mag_norm_tol, d.mag_dip_tol_rad):
+        return params, ""
+    norm, dip = HEADING_CAL_MAG_TOL
+    params = params.replace(mag_norm_tol=norm, mag_dip_tol_rad=dip)
+    return params, (f"heading-only (harmonic) calibration: the magnetic disturbance checks "
+                    f"widened to {norm:.0%} of the norm and {math.degrees(dip):.0f}° of dip "
+                    "(the field vector still carries the iron)")
 
 
 #: The ``mag_cal`` string that asks for the online harmonic calibration from GPS course.

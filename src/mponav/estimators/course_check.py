@@ -50,6 +50,7 @@ __all__ = [
     "CV_SIZE",
     "cv_accumulate",
     "cv_counts",
+    "cv_decided",
     "cv_fix",
     "cv_reset",
 ]
@@ -75,7 +76,8 @@ CV_Z = 19  # 2, Σ Δb·conj(Δg) since the last break (complex, as re/im)
 CV_WB = 21  # Σ |Δb|²
 CV_WG = 22  # Σ |Δg|²
 CV_MAG_RUN = 23  # consecutive fast fixes whose course agreed with a magnetometer heading
-CV_SIZE = 24
+CV_AGAINST_NOW = 24  # 1 after check 2 found the vehicle not moving along x (until a break)
+CV_SIZE = 25
 
 
 @njit(cache=True)
@@ -112,6 +114,16 @@ def _break(cv):
     cv[CV_WB] = 0.0
     cv[CV_WG] = 0.0
     cv[CV_MAG_RUN] = 0.0
+    cv[CV_AGAINST_NOW] = 0.0
+
+
+@njit(cache=True)
+def cv_decided(cv):
+    """1: the vehicle moves along its x axis (the course is a heading); -1: the
+    accelerations showed it does not (sideways, backwards); 0: no evidence either way."""
+    if cv[CV_VALID] > 0.0:
+        return 1.0
+    return -1.0 if cv[CV_AGAINST_NOW] > 0.0 else 0.0
 
 
 @njit(cache=True)
@@ -169,11 +181,14 @@ def cv_fix(cv, t, v_n, t_prev, v_prev, min_speed, tol, sigma_v, a_min, beta_tol,
                 if coherence > 0.5:
                     beta = math.atan2(zi, zr)
                     if abs(beta) < beta_tol:
-                        cv[CV_EVID] = n_evidence
+                        # one piece of evidence per decision: a single coherent interval
+                        # (a take-off, a gust) must not make the course a heading
+                        cv[CV_EVID] += 1.0
                         cv[CV_FOR] += 1.0
                     elif abs(beta) > 1.5 * beta_tol:
                         cv[CV_AGAINST] += 1.0
                         _break(cv)
+                        cv[CV_AGAINST_NOW] = 1.0
                 # forget slowly, so that the sums follow a change of the crab angle
                 cv[CV_Z] *= 0.9
                 cv[CV_Z + 1] *= 0.9

@@ -78,11 +78,13 @@ def kf_update(P, nu, H, r, gate, heading_only=False):
 
 
 @njit(cache=True)
-def _heading_reset(s, P, nu, r, source=core.YAW_FROM_MAG):
-    core.yaw_reset(s, nu, source)
+def _heading_reset(s, P, p, nu, r, source=core.YAW_FROM_MAG):
+    d_b = core.yaw_reset(s, nu, source)
     P[2, :] = 0.0
     P[:, 2] = 0.0
     P[2, 2] = r
+    # the bias about the vertical was dropped: its uncertainty is the initial one again
+    P[3:6, 3:6] += p[core.P_P0_BIAS] ** 2 * np.outer(d_b, d_b)
 
 
 @njit(cache=True)
@@ -113,25 +115,25 @@ def ekf_step(s, P, p, t, gyr, acc, mags, gps):
         if core.course_ok(s, p, gps[i, 5]):
             nu, H, r, _ = core.course_meas(s, p, t, C, gps[i, 4])
             if core.course_realign(s, p, nu):
-                _heading_reset(s, P, nu, r, core.YAW_FROM_COURSE)
+                _heading_reset(s, P, p, nu, r, core.YAW_FROM_COURSE)
                 C = dcm_from_quat(s[core.S_Q : core.S_Q + 4])
                 continue
             dx, gated = kf_update(P, np.array([nu]), H, r, p[core.P_GATE_HEADING])
             s[core.S_N_COURSE] += 1.0
             s[core.S_N_COURSE_GATED] += 1.0 if gated else 0.0
-            C = core.apply_correction(s, dx)
+            C = core.apply_correction(s, p, dx)
     if core.core_acc_ready(s, p, acc):
         n_block = s[core.S_ACC_N]
         nu, H, r, dta, _ = core.gravity_innovation(s, p, t, C)
         dx, gated = kf_update(P, nu, H, r, p[core.P_GATE_ACC])
         s[core.S_N_ACC] += 1.0
         s[core.S_N_ACC_GATED] += 1.0 if gated else 0.0
-        C = core.apply_correction(s, dx)
+        C = core.apply_correction(s, p, dx)
         if core.at_rest(s, p, t):
             nu, H, r = core.zero_rate_innovation(s, p, dta, n_block)
             dx, _ = kf_update(P, nu, H, r, 1e300)
             s[core.S_N_ZARU] += 1.0
-            C = core.apply_correction(s, dx)
+            C = core.apply_correction(s, p, dx)
         core.end_block(s)
     if p[core.P_USE_MAG] > 0.0:
         for i in range(mags.shape[0]):
@@ -139,14 +141,14 @@ def ekf_step(s, P, p, t, gyr, acc, mags, gps):
             if not ok:
                 continue
             if s[core.S_YAW_OK] == 0.0:
-                _heading_reset(s, P, nu, r)
+                _heading_reset(s, P, p, nu, r)
                 C = dcm_from_quat(s[core.S_Q : core.S_Q + 4])
                 continue
             dx, gated = kf_update(P, np.array([nu]), H, r, p[core.P_GATE_HEADING],
                                   p[core.P_MAG_HEADING_ONLY] > 0.0)
             s[core.S_N_MAG] += 1.0
             s[core.S_N_MAG_GATED] += 1.0 if gated else 0.0
-            C = core.apply_correction(s, dx)
+            C = core.apply_correction(s, p, dx)
 
 
 @njit(cache=True)
@@ -257,7 +259,7 @@ def ekf_reference_run(log, params: AhrsParams | None = None) -> np.ndarray:
         P[:] = 0.5 * (P2 + P2.T)
         C_old = m.dcm_from_quat.py_func(s[0:4])
         q, b = m.inject_error.py_func(s[0:4].copy(), s[4:7].copy(), K @ nu)
-        s[0:4], s[4:7] = q, b
+        s[0:4], s[4:7] = q, np.clip(b, -p[core.P_BIAS_MAX], p[core.P_BIAS_MAX])
         C_new = m.dcm_from_quat.py_func(q)
         core.rotate_lowpass.py_func(s, C_old, C_new)
         return C_new, scale > 1.0
@@ -285,7 +287,7 @@ def ekf_reference_run(log, params: AhrsParams | None = None) -> np.ndarray:
             if core.course_ok.py_func(s, p, row[5]):
                 nu, H, r, _ = core.course_meas.py_func(s, p, t[k], C, row[4])
                 if core.course_realign.py_func(s, p, nu):
-                    _heading_reset.py_func(s, P, nu, r, core.YAW_FROM_COURSE)
+                    _heading_reset.py_func(s, P, p, nu, r, core.YAW_FROM_COURSE)
                     C = m.dcm_from_quat.py_func(s[0:4])
                     continue
                 C, _ = update(np.array([nu]), H, r, p[core.P_GATE_HEADING])
@@ -303,7 +305,7 @@ def ekf_reference_run(log, params: AhrsParams | None = None) -> np.ndarray:
                 if not ok:
                     continue
                 if s[core.S_YAW_OK] == 0.0:
-                    _heading_reset.py_func(s, P, nu, r)
+                    _heading_reset.py_func(s, P, p, nu, r)
                     C = m.dcm_from_quat.py_func(s[0:4])
                     continue
                 C, _ = update(np.array([nu]), H, r, p[core.P_GATE_HEADING], p[core.P_MAG_HEADING_ONLY] > 0.0)

@@ -12,29 +12,42 @@ Order of operations at IMU sample k (time t_k)
        [t_{k−1}, t_k)), bias-corrected; 2. the GPS fixes with t_{k−1} < t ≤ t_k: position
        then velocity, each χ²-gated (the estimate is moved back by the fix's lag behind
        t_k); 3. the magnetometer samples of that interval (at most one heading update per
-       ``mag_interval_s``).  The GPS course heading (``course_aid``) comes after the
-       velocity of each fix.
+       ``mag_interval_s``).  The course test (:func:`course_test`) runs first at each
+       fix; the GPS course heading (``course_aid``) comes after the velocity of each fix.
 Initial alignment
     Accelerometer and gyro averaged over the first ``align_s`` seconds (the vehicle is
     assumed still; a note says so), roll and pitch from the mean specific force, heading
     from the first magnetometer sample (tilt-compensated, with the declination), or, without
     one, left unknown until the GPS horizontal speed exceeds ``course_min_speed_m_s``: then
-    the yaw is reset to the GPS course (vehicle x axis along the track).  A log that starts
-    moving (GPS speed above ``course_min_speed_m_s`` at alignment) takes its initial yaw
-    from the GPS course, not the magnetometer, and levels with the GPS acceleration (the
-    difference of the last two GPS velocities) removed from the mean specific force.  Position and
+    the yaw is reset to the GPS course (vehicle x axis along the track; with
+    ``course_check`` only once the course test finds the course to be a heading).  A log
+    that starts moving (GPS speed above ``course_min_speed_m_s`` at alignment) levels with
+    the GPS acceleration (the difference of the last two GPS velocities) removed from the
+    mean specific force; without ``course_check`` it takes its initial yaw from the GPS
+    course, not the magnetometer (and resolves that acceleration with it); with
+    ``course_check`` (default) the test has no data yet, so the yaw and that resolution
+    come from the magnetometer (without one: the course for the levelling only, the yaw
+    unknown until the test finds the course to be a heading).  Position and
     velocity come from the first accepted GPS fix after the averaging time.  Before that the
     outputs are NaN.
-GPS course heading (``course_aid``, on by default)
-    For vehicles whose velocity is along the body x axis (cars, fixed-wing aircraft
-    without much crab; turn it OFF for multirotors, helicopters, boats in a current): at
+GPS course heading (``course_aid``, on by default; ``course_check``, on by default)
+    The course is the heading of the body x axis only while the vehicle moves along that
+    axis (cars, fixed-wing aircraft without much crab; not a multirotor flying sideways or
+    backwards, a reversing rover, a boat in a current).  With ``course_check`` every use of
+    the course as a heading (this measurement, the yaw reset without a magnetometer or at a
+    moving start, the replacement of a magnetometer heading, the reset after repeatedly
+    gated courses) waits for the data-driven test of :mod:`mponav.estimators.course_check`
+    (the same test, parameters and counts as the AHRS filters: ``info["counts"]``
+    ``course_heading_s`` etc., and a note); without it every fast course is a heading.  At
     each GPS fix with a horizontal speed of at least ``course_min_speed_m_s`` (and at most
     one per ``course_interval_s``), the course ``atan2(v_E, v_N)`` is a measurement of
     the heading of the body x axis (:func:`mponav.models.ins.course_heading_innovation`,
     variance ``course_sigma_rad² + σ_v²/|v_h|²``), χ²-gated with ``gate_heading_chi2``.
     It needs a heading first (magnetometer, or the one-time yaw reset of
     ``use_course``).  The first course after a magnetometer-only heading replaces it
-    (:func:`course_realign`, when ``course_sigma_rad < mag_heading_sigma_rad``).  After ``gate_reset_after`` consecutive gated courses the yaw is
+    (:func:`course_realign`, when ``course_sigma_rad < mag_heading_sigma_rad``; with
+    ``course_check`` only when they differ by more than ``course_check_crab_rad``, else it
+    is filtered).  After ``gate_reset_after`` consecutive gated courses the yaw is
     reset to the course (counted in ``yaw_resets_from_course``): a heading that far off
     (a magnetometer tens of degrees wrong) is not to be filtered but replaced.
 Bad GPS input (screened before the run, counted in ``info["rejected"]``)
@@ -58,6 +71,7 @@ from numba import njit
 
 from mponav.earth import OMEGA_IE as _OMEGA_IE
 from mponav.errors import ConfigError, MissingStreamError
+from mponav.estimators.course_check import CV_SIZE, cv_accumulate, cv_counts, cv_fix, cv_reset
 from mponav.ins.strapdown import radii_nb, strapdown_step
 from mponav.models.ahrs import (
     course_innovation,
@@ -67,7 +81,7 @@ from mponav.models.ahrs import (
     rotate_yaw,
     wrap,
 )
-from mponav.models.ins import course_heading_innovation, ned_difference
+from mponav.models.ins import course_heading_innovation, heading_innovation, ned_difference
 
 # ---- state slots -------------------------------------------------------------------------
 S_NAV = 0  # 10: lat, lon, alt, v_n, q_wxyz
@@ -111,7 +125,12 @@ S_N_COURSE_REJ_RUN = 75  # consecutive gated courses
 S_COURSE_SEEN = 76  # the heading has met the GPS course (reset or update)
 S_AL_GYR2 = 77  # Σ‖ω‖² over the alignment (stillness check)
 S_AL_ACC2 = 78  # Σ‖f‖² over the alignment
-STATE_SIZE = 79
+S_CV = 79  # CV_SIZE slots: the course-as-heading test (:mod:`.course_check`)
+S_GPREV_T = S_CV + CV_SIZE  # time of the previous GPS fix (for the course test)
+S_GPREV_V = S_GPREV_T + 1  # 3, its NED velocity
+S_CV_NOW = S_GPREV_V + 3  # 1 when the course test said "heading" at the latest fix
+S_MAG_LAST = S_CV_NOW + 1  # 3, the latest accepted magnetometer sample (at S_T_MAG)
+STATE_SIZE = S_MAG_LAST + 3
 
 COUNTERS = {
     "position_updates": S_N_POS,
@@ -162,7 +181,14 @@ P_COURSE_AID = 33
 P_COURSE_INTERVAL = 34
 P_ALIGN_GYRO = 35
 P_RATE_ERR = 36  # attitude noise density per (rad/s)² of body rate (scale factor, misalignment)
-PARAM_SIZE = 37
+P_CV_ON = 37  # the course test (as ahrs_core P_CV_*); its σ_v is P_SIG_VEL
+P_CV_TOL = 38
+P_CV_AMIN = 39
+P_CV_BETA = 40
+P_CV_NEVID = 41
+P_CV_GAP = 42
+P_CV_MAG = 43
+PARAM_SIZE = 44
 
 
 @dataclass(frozen=True)
@@ -222,10 +248,34 @@ class InsParams:
     #: first moves faster than ``course_min_speed_m_s`` (also a moving start's heading)
     use_course: bool = True
     #: GPS course as a heading measurement at every fix while moving (see the module
-    #: docstring): for vehicles whose velocity is along the body x axis (cars, fixed-wing
-    #: aircraft without much crab); set False for multirotors
+    #: docstring), while the course test (``course_check``) finds the vehicle moving along
+    #: its body x axis; the master switch of the course as a heading measurement
     course_aid: bool = True
     course_min_speed_m_s: float = 5.0
+    #: test from the data whether the course is a heading (the vehicle moves along its
+    #: body x axis: :mod:`mponav.estimators.course_check`, the same test and parameters as
+    #: the AHRS filters) and use the course as a heading (measurement, yaw reset without a
+    #: magnetometer or at a moving start, replacement of a magnetometer heading, reset
+    #: after repeatedly gated courses) only while it is.  False: every course above
+    #: ``course_min_speed_m_s`` is a heading (right only for a car or an aircraft)
+    course_check: bool = True
+    #: the course and the gyro heading must turn together within this between fixes, rad
+    #: (the course noise in that test is ``gps_vel_sigma_m_s / |v|``)
+    course_check_tol_rad: float = math.radians(10.0)
+    #: horizontal acceleration (accelerometer and GPS) above which a fix says whether the
+    #: vehicle moves along its x axis, m/s²
+    course_check_acc_m_s2: float = 0.7
+    #: ... it does when the crab angle between the two accelerations is below this, rad;
+    #: also: a magnetometer heading within this of the course is filtered, not replaced
+    course_check_crab_rad: float = math.radians(30.0)
+    #: fixes of such evidence before the course is used as a heading
+    course_check_evidence: int = 3
+    #: fast fixes further apart than this break the test's chain, s
+    course_check_gap_s: float = 3.0
+    #: a magnetometer heading (the latest accepted sample, tilt-compensated with the
+    #: current attitude) within ``course_check_crab_rad`` of the course on
+    #: ``course_check_evidence`` consecutive fixes counts as evidence too
+    course_check_mag_agree: bool = True
     #: std of the course as a heading of the body x axis, rad: sideslip and crab (the GPS
     #: velocity noise across the track is added as σ_v/|v_h|); also the yaw std after a
     #: reset to the course.  1°, as the AHRS filters: a car's sideslip in normal driving.
@@ -275,6 +325,8 @@ class InsParams:
                 raise ConfigError(f"{name} must be > 0")
         if self.gate_reset_after < 1:
             raise ConfigError(f"gate_reset_after must be >= 1, got {self.gate_reset_after}")
+        if self.course_check_evidence < 0:
+            raise ConfigError(f"course_check_evidence must be >= 0, got {self.course_check_evidence}")
 
     @classmethod
     def from_options(cls, **kw) -> InsParams:
@@ -326,6 +378,13 @@ class InsParams:
         p[P_ALIGN_GYRO] = self.rest_speed_m_s if self.align_gyro_bias else -1.0
         p[P_RATE_ERR] = ((self.gyro_scale_factor_sigma ** 2
                           + 2.0 * self.gyro_misalignment_sigma_rad ** 2) * self.rate_error_corr_s)
+        p[P_CV_ON] = float(self.course_check)
+        p[P_CV_TOL] = self.course_check_tol_rad
+        p[P_CV_AMIN] = self.course_check_acc_m_s2
+        p[P_CV_BETA] = self.course_check_crab_rad
+        p[P_CV_NEVID] = self.course_check_evidence
+        p[P_CV_GAP] = self.course_check_gap_s
+        p[P_CV_MAG] = float(self.course_check_mag_agree)
         return p
 
 
@@ -336,6 +395,9 @@ def new_state() -> np.ndarray:
     s[S_T_MAG] = -np.inf
     s[S_T_POS] = -np.inf
     s[S_T_COURSE] = -np.inf
+    cv_reset(s[S_CV : S_CV + CV_SIZE])
+    s[S_GPREV_T] = -np.inf
+    s[S_GPREV_V : S_GPREV_V + 3] = np.nan
     return s
 
 
@@ -378,26 +440,35 @@ def align_init(s, p, t):
     fix = s[S_FIX : S_FIX + 7]
     speed = math.sqrt(fix[4] ** 2 + fix[5] ** 2)
     moving = p[P_USE_COURSE] > 0.0 and speed >= p[P_COURSE_MIN_SPEED]
+    # a moving start takes its yaw from the course only without the course test: the test
+    # has no data yet, so with it the yaw comes from the magnetometer (or stays unknown
+    # until the test finds the course to be a heading, :func:`course_yaw_reset`)
+    course_yaw = moving and p[P_CV_ON] == 0.0
+    has_mag = s[S_HAVE_MAG0] > 0.0
     if moving and s[S_HAVE_FIX_PREV] > 0.0:
         # levelling while accelerating: f_b = C_bn (a_n − g_n), with a_n from the last two
-        # GPS velocities, resolved in body axes with the course as heading (small tilt)
+        # GPS velocities, resolved in body axes with the course as heading (small tilt),
+        # or (course test on) with the magnetometer heading when there is one
         prev = s[S_FIX_PREV : S_FIX_PREV + 7]
         dtf = fix[0] - prev[0]
         if dtf > 0.0 and np.isfinite(prev[4]) and np.isfinite(prev[5]):
             an, ae = (fix[4] - prev[4]) / dtf, (fix[5] - prev[5]) / dtf
             c = math.atan2(fix[5], fix[4])
+            if not course_yaw and has_mag:
+                r0, p0 = level_attitude(f)
+                m0 = dcm_from_quat(quat_from_euler(r0, p0, 0.0)) @ s[S_MAG0 : S_MAG0 + 3]
+                c = wrap(p[P_DECL] - math.atan2(m0[1], m0[0]))
             f = f.copy()
             f[0] -= math.cos(c) * an + math.sin(c) * ae
             f[1] -= -math.sin(c) * an + math.cos(c) * ae
     roll, pitch = level_attitude(f)
     yaw = 0.0
-    has_mag = s[S_HAVE_MAG0] > 0.0
     if has_mag:
         q0 = quat_from_euler(roll, pitch, 0.0)
         m_n = dcm_from_quat(q0) @ s[S_MAG0 : S_MAG0 + 3]
         yaw = wrap(p[P_DECL] - math.atan2(m_n[1], m_n[0]))
     sig_yaw = p[P_P0_YAW] if has_mag else math.pi
-    if moving:
+    if course_yaw:
         # already moving (no still start): the GPS course beats a magnetometer heading
         yaw = math.atan2(fix[5], fix[4])
         sig_yaw = p[P_SIG_COURSE]
@@ -432,6 +503,9 @@ def align_init(s, p, t):
     s[S_T_POS] = fix[0]
     s[S_MAG_NORM] = p[P_MAG_REF_NORM]
     s[S_MAG_NREF] = 0.0 if math.isnan(p[P_MAG_REF_NORM]) else 1e9
+    # the course test's chain starts at this fix
+    s[S_GPREV_T] = fix[0]
+    s[S_GPREV_V : S_GPREV_V + 3] = fix[4:7]
     return sig_yaw, max(sig_v, 0.0)
 
 
@@ -473,6 +547,9 @@ def propagate(s, t, gyr, acc):
     f_n = strapdown_step(nav, w, f, dt)
     s[S_NAV : S_NAV + 10] = nav
     s[S_FN : S_FN + 3] = f_n
+    # the course test: the vertical rotation and the heading-frame specific force of the
+    # step (bias-corrected), with the attitude at its end
+    cv_accumulate(s[S_CV : S_CV + CV_SIZE], dcm_from_quat(nav[6:10]), f, w, dt)
     s[S_T] = t
     s[S_GYR : S_GYR + 3] = gyr
     s[S_ACC : S_ACC + 3] = acc
@@ -503,9 +580,51 @@ def vel_noise(p):
 
 
 @njit(cache=True)
+def course_test(s, p, row):
+    """At every GPS fix (row ``(t, lat, lon, alt, vn, ve, vd)``), before any use of its
+    course: run the course test (:func:`mponav.estimators.course_check.cv_fix`) with this
+    fix's velocity and the previous fix's, and remember its answer for
+    :func:`course_usable`.  Returns that answer (always True without ``course_check``)."""
+    v = row[4:7]
+    ok = False
+    # the test runs while the course may be used: as a measurement (course_aid), or for
+    # the one-time yaw reset while there is no heading yet (use_course)
+    if p[P_CV_ON] > 0.0 and (p[P_COURSE_AID] > 0.0
+                             or (p[P_USE_COURSE] > 0.0 and s[S_YAW_OK] == 0.0)):
+        err = math.nan
+        if (p[P_CV_MAG] > 0.0 and p[P_USE_MAG] > 0.0 and s[S_YAW_OK] > 0.0
+                and row[0] - s[S_T_MAG] <= p[P_CV_GAP] and np.isfinite(v[0]) and np.isfinite(v[1])):
+            # course minus the magnetometer's own heading (the latest accepted sample,
+            # tilt-compensated with the current attitude): both innovations are taken
+            # against the same estimated yaw, which cancels
+            nav = s[S_NAV : S_NAV + 10]
+            nu_c, _ = course_innovation(dcm_from_quat(nav[6:10]), math.atan2(v[1], v[0]))
+            nu_m, _, _ = heading_innovation(nav, s[S_MAG_LAST : S_MAG_LAST + 3], p[P_DECL])
+            err = wrap(nu_c - nu_m)
+        ok = cv_fix(s[S_CV : S_CV + CV_SIZE], row[0], v, s[S_GPREV_T],
+                    s[S_GPREV_V : S_GPREV_V + 3], p[P_COURSE_MIN_SPEED], p[P_CV_TOL],
+                    p[P_SIG_VEL], p[P_CV_AMIN], p[P_CV_BETA], p[P_CV_NEVID], p[P_CV_GAP], err)
+        if not ok:
+            # "consecutive gated courses" (course_done) count only while the test holds
+            s[S_N_COURSE_REJ_RUN] = 0.0
+    s[S_CV_NOW] = 1.0 if ok else 0.0
+    s[S_GPREV_T] = row[0]
+    s[S_GPREV_V : S_GPREV_V + 3] = v
+    return ok or p[P_CV_ON] == 0.0
+
+
+@njit(cache=True)
+def course_usable(s, p):
+    """May the course of the latest fix be used as a heading?  Without ``course_check``
+    always (above the minimum speed, checked by the callers), else while the test says so."""
+    return p[P_CV_ON] == 0.0 or s[S_CV_NOW] > 0.0
+
+
+@njit(cache=True)
 def course_yaw_reset(s, p, v_g):
-    """Without a heading source: yaw := GPS course once fast enough.  True if reset."""
-    if s[S_YAW_OK] > 0.0 or p[P_USE_COURSE] == 0.0:
+    """Without a heading source: yaw := GPS course once fast enough (and, with
+    ``course_check``, found to be a heading).  True if reset."""
+    if s[S_YAW_OK] > 0.0 or p[P_USE_COURSE] == 0.0 or not course_usable(s, p):
         return False
     speed = math.sqrt(v_g[0] ** 2 + v_g[1] ** 2)
     if not speed >= p[P_COURSE_MIN_SPEED]:
@@ -523,8 +642,9 @@ def course_yaw_reset(s, p, v_g):
 def course_measurement(s, p, t, v_g):
     """The GPS course heading of a fix, if it is to be used now: ``(ok, ν, H (1×15), r)``
     (not ok without ``course_aid``, before a heading exists, below the minimum speed or
-    within 0.9 ``course_interval_s`` of the last update; ``t`` the fix time)."""
-    if (p[P_COURSE_AID] == 0.0 or s[S_YAW_OK] == 0.0
+    within 0.9 ``course_interval_s`` of the last update, or while the course test says
+    it is not a heading; ``t`` the fix time)."""
+    if (p[P_COURSE_AID] == 0.0 or s[S_YAW_OK] == 0.0 or not course_usable(s, p)
             or t - s[S_T_COURSE] < 0.9 * p[P_COURSE_INTERVAL]):  # GPS time jitter
         return False, 0.0, np.zeros((1, 15)), 0.0
     return course_heading_innovation(s[S_NAV : S_NAV + 10], v_g, p[P_COURSE_MIN_SPEED],
@@ -537,8 +657,12 @@ def course_realign(s, p, t, nu):
     (a jump, as the AHRS ``course_realign``) when the course is the better source
     (``course_sigma_rad < mag_heading_sigma_rad``): an uncalibrated magnetometer starts
     the heading 10-20° off, which a filter would take tens of seconds to remove.  True if
-    it did (the caller resets its heading uncertainty)."""
+    it did (the caller resets its heading uncertainty).  With ``course_check`` a heading
+    within ``course_check_crab_rad`` of the course is filtered, not replaced (as the AHRS
+    ``course_realign``): a crab of a few degrees must not become the heading outright."""
     if s[S_COURSE_SEEN] > 0.0 or not p[P_SIG_COURSE] < p[P_SIG_MAG]:
+        return False
+    if p[P_CV_ON] > 0.0 and not abs(nu) > p[P_CV_BETA]:
         return False
     s[S_NAV + 6 : S_NAV + 10] = rotate_yaw(s[S_NAV + 6 : S_NAV + 10].copy(), nu)
     s[S_N_YAW_RESET] += 1.0
@@ -582,6 +706,7 @@ def mag_ok(s, p, t, mag_b):
     if t - s[S_T_MAG] < p[P_MAG_INTERVAL]:
         return False
     s[S_T_MAG] = t
+    s[S_MAG_LAST : S_MAG_LAST + 3] = mag_b
     return True
 
 
@@ -688,7 +813,20 @@ def alignment_note(t, q_out) -> list[str]:
 
 
 def counters(s) -> dict:
-    return {k: int(s[i]) for k, i in COUNTERS.items()}
+    return {**{k: int(s[i]) for k, i in COUNTERS.items()}, **cv_counts(s[S_CV : S_CV + CV_SIZE])}
+
+
+def course_note(s, p, log) -> str | None:
+    """The note saying for how long the GPS course was used as a heading, and why not
+    (the text of :func:`mponav.estimators.ahrs_core.course_note`)."""
+    if p[P_COURSE_AID] == 0.0 or p[P_CV_ON] == 0.0 or log.gps is None or not len(log.gps):
+        return None
+    c = counters(s)
+    return (f"GPS course used as heading for {c['course_heading_s']:.0f} s of "
+            f"{log.duration:.0f} s (the course test found the vehicle moving along its "
+            f"body x axis on {c['course_check_along_x']} fixes, not on "
+            f"{c['course_check_not_along_x']}; course and gyro turned differently on "
+            f"{c['course_check_turn_mismatch']})")
 
 
 def kernel_rejections(s) -> dict:

@@ -11,13 +11,15 @@ exceeds the gate is not used, and counted).  While the heading is still unknown 
 magnetometer, vehicle not yet moving) the yaw row of every gain is zeroed, so that GPS
 velocity does not drag an arbitrary yaw through a linearisation that does not hold.
 The GPS course heading (``course_aid``, :mod:`mponav.estimators.ins_core`) is a scalar
-update after the velocity of each fix while moving.
+update after the velocity of each fix while moving and while the course test
+(``course_check``) finds the vehicle moving along its body x axis.
 
 ``Estimate.extra``: ``lat``, ``lon`` (rad), ``alt`` (m), ``v_n`` (m/s), ``gyro_bias_b``,
 ``acc_bias_b``, ``P_diag`` (N, 15) per IMU sample; ``gps_t``, ``gps_nis`` (G, 2: position,
 velocity; NaN when not used), ``gps_P`` (G, 15, 15, after the updates) per accepted-for-
 screening GPS fix, ``gps_k`` (IMU sample index of each fix).  ``info``: ``notes``,
-``counts`` (updates), ``rejected`` ({reason: count}).
+``counts`` (updates, and the course test's ``course_heading_s`` etc.), ``rejected``
+({reason: count}).
 """
 
 from __future__ import annotations
@@ -132,6 +134,7 @@ def _reset_yaw_cov(P, p, v_g):
 
 @njit(cache=True)
 def ekf_gps(s, P, p, t, row, nis_row, lag):
+    core.course_test(s, p, row)  # before any use of this fix's course as a heading
     freeze = s[core.S_YAW_OK] == 0.0
     v_g = row[4:7]
     vel_ok = np.isfinite(v_g[0]) and np.isfinite(v_g[1]) and np.isfinite(v_g[2])
@@ -287,6 +290,9 @@ class InsEkf:
         notes = notes + core.alignment_note(t, out["q"]) + core.rejection_notes(rejected)
         if s[core.S_INIT] == 0.0:
             notes.append("never aligned: no usable GPS fix after the alignment time")
+        cn = core.course_note(s, p, log)
+        if cn:
+            notes.append(cn)
         extra = core.estimate_extra(out)
         extra.update(P_diag=pd, gps_t=gps[:, 0].copy(), gps_nis=nis, gps_P=gP, gps_k=gk)
         return Estimate(self.name, t, out["q"], runtime, extra=extra,

@@ -17,9 +17,10 @@ corrections are ``Cᵀ δb̃``.  ``R_c = σ² Δt`` per channel (σ of one measu
 nominal interval: the GPS interval, ``mag_interval_s``; for the course
 ``σ² = course_sigma_rad² + σ_v²/|v_h|²`` at the design speed, at least
 ``course_min_speed_m_s``, and Δt the larger of the GPS interval and ``course_interval_s``).
-The course channel (``course_aid``) is in the design once a heading exists and GPS
-velocity is present; it is applied at the fixes with enough speed (below it the channel
-is silent, as the magnetometer's with disturbed samples).  Both heading channels have the
+The course channel (``course_aid``) is in the design once a heading exists, GPS
+velocity is present and (``course_check``) the course test finds the course to be a
+heading at the latest fix; it is applied at the fixes with enough speed (below it the
+channel is silent, as the magnetometer's with disturbed samples).  Both heading channels have the
 heading-only row ``ε_D`` in the design (the innovations carry the exact rows).  Without a magnetometer the heading channel keeps a
 negligible weight (``PSEUDO_HEADING_R``; its column is never applied) so that the design
 problem stays detectable.  The lever arm is left out of the design ``H̃`` (it is in the
@@ -412,6 +413,7 @@ def _schedule(s, gs, mp, vel_on):
 
 @njit(cache=True)
 def mpo_gps(s, gs, Lt, p, mp, t, row):
+    core.course_test(s, p, row)  # before any use of this fix's course as a heading
     freeze = s[core.S_YAW_OK] == 0.0
     v_g = row[4:7]
     vel_ok = np.isfinite(v_g[0]) and np.isfinite(v_g[1]) and np.isfinite(v_g[2])
@@ -493,7 +495,10 @@ def ins_mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps):
     gs[G_FN_T] += dt
     for i in range(gps.shape[0]):
         vel_ok = mpo_gps(s, gs, Lt, p, mp, t, gps[i])
-        gs[G_COURSE_ON] = 1.0 if (p[core.P_COURSE_AID] > 0.0 and s[core.S_YAW_OK] > 0.0 and vel_ok) else 0.0
+        # the course channel is in the design only while the course is a heading (course
+        # test): a silent course channel in the design would starve the other heading gains
+        gs[G_COURSE_ON] = 1.0 if (p[core.P_COURSE_AID] > 0.0 and s[core.S_YAW_OK] > 0.0 and vel_ok
+                                  and core.course_usable(s, p)) else 0.0
         _schedule(s, gs, mp, vel_ok)
     if p[core.P_USE_MAG] > 0.0 and s[core.S_YAW_OK] > 0.0 and gs[G_HEAD_USED] > 0.0:
         for i in range(mags.shape[0]):
@@ -635,6 +640,9 @@ class InsMpo:
         notes = notes + core.alignment_note(t, out["q"]) + core.rejection_notes(rejected)
         if s[core.S_INIT] == 0.0:
             notes.append("never aligned: no usable GPS fix after the alignment time")
+        cn = core.course_note(s, self._p, log)
+        if cn:
+            notes.append(cn)
         info = {
             "notes": notes, "counts": core.counters(s), "rejected": rejected,
             "gain_recomputations": int(self.gain_state[G_N_RECOMPUTE]),

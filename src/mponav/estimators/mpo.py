@@ -215,7 +215,7 @@ def mpo_needs_gain(s, gs, mp):
 
 
 @njit(cache=True)
-def _correct(s, Lt, c0, m, nu_n, dt, weight, C):
+def _correct(s, p, Lt, c0, m, nu_n, dt, weight, C):
     """``δx = L_j ν_j Δt`` with the nav-frame gain ``L̃`` mapped to the current attitude."""
     dxt = np.zeros(6)
     for i in range(6):
@@ -224,7 +224,7 @@ def _correct(s, Lt, c0, m, nu_n, dt, weight, C):
     dxt *= dt * weight
     dx = dxt.copy()
     dx[3:6] = C.T @ dxt[3:6]  # bias correction NED → body
-    return core.apply_correction(s, dx)
+    return core.apply_correction(s, p, dx)
 
 
 @njit(cache=True)
@@ -274,7 +274,7 @@ def mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps):
             scale = core.gate_scale(nu * nu / r, p[core.P_GATE_HEADING])
             s[core.S_N_COURSE] += 1.0
             s[core.S_N_COURSE_GATED] += 1.0 if scale > 1.0 else 0.0
-            C = _correct(s, Lt, 4, 1, np.array([nu]), _cap(dtc, mp[M_DT_GPS], mp[M_DT_CAP]), 1.0 / scale, C)
+            C = _correct(s, p, Lt, 4, 1, np.array([nu]), _cap(dtc, mp[M_DT_GPS], mp[M_DT_CAP]), 1.0 / scale, C)
     if core.core_acc_ready(s, p, acc):
         n_block = s[core.S_ACC_N]
         nu, H, r, dta, f_n = core.gravity_innovation(s, p, t, C)
@@ -284,13 +284,13 @@ def mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps):
         s[core.S_N_ACC] += 1.0
         s[core.S_N_ACC_GATED] += 1.0 if scale > 1.0 else 0.0
         # adaptive R and the soft gate enter as a weight r_nom / (r · scale) on the gain
-        C = _correct(s, Lt, 0, 3, C @ nu, _cap(dta, mp[M_DT_ACC], mp[M_DT_CAP]), r_nom / (r * scale), C)
+        C = _correct(s, p, Lt, 0, 3, C @ nu, _cap(dta, mp[M_DT_ACC], mp[M_DT_CAP]), r_nom / (r * scale), C)
         rest = core.at_rest(s, p, t)
         gs[G_REST_NOW] = 1.0 if rest else 0.0
         if rest and gs[G_REST_USED] > 0.0:  # the gain has the channel (else: next sample)
             nu, H, r = core.zero_rate_innovation(s, p, dta, n_block)
             s[core.S_N_ZARU] += 1.0
-            C = _correct(s, Lt, 5, 3, C @ nu, _cap(dta, mp[M_DT_ACC], mp[M_DT_CAP]), 1.0, C)
+            C = _correct(s, p, Lt, 5, 3, C @ nu, _cap(dta, mp[M_DT_ACC], mp[M_DT_CAP]), 1.0, C)
         core.end_block(s)
     if p[core.P_USE_MAG] > 0.0:
         for i in range(mags.shape[0]):
@@ -305,7 +305,7 @@ def mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps):
             scale = core.gate_scale(nu * nu / r, p[core.P_GATE_HEADING])
             s[core.S_N_MAG] += 1.0
             s[core.S_N_MAG_GATED] += 1.0 if scale > 1.0 else 0.0
-            C = _correct(s, Lt, 3, 1, np.array([nu]), _cap(dtm, mp[M_DT_MAG], mp[M_DT_CAP]), 1.0 / scale, C)
+            C = _correct(s, p, Lt, 3, 1, np.array([nu]), _cap(dtm, mp[M_DT_MAG], mp[M_DT_CAP]), 1.0 / scale, C)
 
 
 @njit(cache=True)
@@ -323,14 +323,16 @@ def mpo_run_kernel(s, gs, Lt, p, mp, t, gyr, acc, mag, mag_hi, gps, gps_hi, k0, 
 
 
 # ---- gain --------------------------------------------------------------------------------
-def linearisation(C_nb, f_n, m_n=None, course_active=False, heading_only=True, rest=False):
+def linearisation(C_nb, f_n, m_n=None, course_active=False, heading_only=True, rest=False,
+                  gravity_heading=True):
     """``F`` and the stacked ``H`` (rows: gravity x/y/z in body axes, magnetic heading,
     GPS course, zero rate x/y/z) of the model at attitude ``C_nb``, from
     :mod:`mponav.models.ahrs` and :mod:`mponav.estimators.ahrs_core`.
 
     Returns ``(F, H, channels)`` where ``channels`` lists the gain columns used."""
     F = model.process_jacobian(C_nb)
-    rows, chans = [model.gravity_measurement(C_nb, np.asarray(f_n, float))[1]], [0, 1, 2, 3]
+    rows = [model.gravity_measurement(C_nb, np.asarray(f_n, float), not gravity_heading)[1]]
+    chans = [0, 1, 2, 3]
     # the heading row: from the field direction when one is known, else heading-only
     m_b = C_nb.T @ (np.asarray(m_n, float) if m_n is not None else np.array([1.0, 0.0, 0.0]))
     rows.append(model.mag_heading_innovation(C_nb, m_b, 0.0, heading_only or m_n is None)[1])
@@ -362,7 +364,8 @@ def body_gain(params: MpoParams, C_nb, f_n, m_n, course_active, dt_acc, dt_mag, 
 
     a = params.ahrs
     sigma = params.stability_margin if margin is None else float(margin)
-    F, H, chans = linearisation(C_nb, f_n, m_n, course_active, a.mag_heading_only, rest)
+    F, H, chans = linearisation(C_nb, f_n, m_n, course_active, a.mag_heading_only, rest,
+                                a.gravity_heading)
     F = F + sigma * np.eye(F.shape[0])
     Q = model.process_noise_density(a.gyro_arw_rad_sqrt_s, a.gyro_bias_rw_rad_s_sqrt_s)
     r = [a.acc_sigma_m_s2**2 * dt_acc] * 3

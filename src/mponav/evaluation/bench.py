@@ -205,14 +205,21 @@ def make_bench_estimators(dataset: str, methods: Sequence[str],
     """Estimator instances: ``params`` ``{method: keyword arguments}`` (from
     :func:`mponav.profiles.select_params`), or without it the dataset's profile
     (:data:`PROFILES`)."""
-    from mponav.estimators import METHODS, available_methods, make_estimator
+    from mponav.estimators import METHODS, PEER_PACKAGES, available_methods, make_estimator
 
     out = {}
+    table = PROFILES[dataset] if params is None else params
+    # fair peers: the same sensors as mponav's own methods.  Where every mponav method
+    # run here leaves the magnetometer out, the peers run their 6-D variants too
+    own = [m for m in methods if m not in PEER_PACKAGES]
+    no_mag = bool(own) and all(table.get(m, {}).get("use_mag", True) is False for m in own)
     for name in methods:
         if name not in METHODS:
             raise ConfigError(
                 f"unknown method {name!r}; available: {', '.join(available_methods())}")
-        kw = PROFILES[dataset].get(name, {}) if params is None else params.get(name, {})
+        kw = dict(table.get(name, {}))
+        if name in PEER_PACKAGES and no_mag:
+            kw.setdefault("use_mag", False)
         out[name] = make_estimator(name, **kw)
     return out
 
@@ -420,7 +427,10 @@ def _settings(name: str, estimator, applied: dict) -> dict:
     library's default), or the parameters set by the profile and the user (everything else
     at the documented defaults, ``mponav params --method NAME``)."""
     if hasattr(estimator, "settings"):
-        return {k: v for k, v in estimator.settings.items() if v is not None}
+        out = {k: v for k, v in estimator.settings.items() if v is not None}
+        if hasattr(estimator, "use_mag"):
+            out["use_mag"] = estimator.use_mag  # 6-D or 9-D
+        return out
     return dict(applied)
 
 

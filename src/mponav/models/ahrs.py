@@ -142,11 +142,18 @@ def skew3(v):
 
 
 @njit(cache=True)
-def gravity_measurement(C_nb, f_n):
-    """Predicted specific force ``f_b = C_nbᵀ f_n`` and its Jacobian ``H`` (3×6)."""
+def gravity_measurement(C_nb, f_n, tilt_only=False):
+    """Predicted specific force ``f_b = C_nbᵀ f_n`` and its Jacobian ``H`` (3×6).
+
+    ``tilt_only``: drop the heading column.  With a horizontal vehicle acceleration in
+    ``f_n`` the specific force depends on the heading too, which makes the heading
+    observable from the accelerometer only as well as that acceleration is known (1 Hz
+    GPS differences are not): the heading is then left to the magnetometer and course."""
     f_b = C_nb.T @ f_n
     H = np.zeros((3, 6))
     H[:, 0:3] = C_nb.T @ skew3(f_n)
+    if tilt_only:
+        H[:, 2] = 0.0
     return f_b, H
 
 
