@@ -38,9 +38,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 import realdata_defaults as rd  # noqa: E402
 
-from mponav.estimators.ahrs_core import AhrsParams  # noqa: E402
-
-_RW = AhrsParams().gyro_bias_rw_rad_s_sqrt_s
+#: the gyro bias random walk the grid scales (0.0014 °/s/√s: the default before issue 10)
+_RW = math.radians(0.007) / math.sqrt(100.0) * 2.0
 
 #: the grid: each axis is (name, {label: overrides}); every combination is a candidate
 AXES = [
@@ -51,10 +50,8 @@ AXES = [
                 "loose": {"mag_norm_tol": 0.25, "mag_dip_tol_rad": math.radians(10.0)}}),
     ("magsig", {"m10": {"mag_heading_sigma_rad": math.radians(10.0)},
                 "m20": {"mag_heading_sigma_rad": math.radians(20.0)}}),
-    ("biasrw", {"rw0.1": {"gyro_bias_rw_rad_s_sqrt_s": _RW * 0.1}, "rw1": {},
-                "rw10": {"gyro_bias_rw_rad_s_sqrt_s": _RW * 10.0}}),
-    # "" : the label of the parameter's default (it adds nothing to the candidate's name)
-    ("gravity-heading", {"": {}, "tilt": {"gravity_heading": False}}),
+    ("biasrw", {f"rw{k:g}": {"gyro_bias_rw_rad_s_sqrt_s": _RW * k} for k in (0.1, 1.0, 10.0)}),
+    ("gravity-heading", {"heading": {"gravity_heading": True}, "tilt": {"gravity_heading": False}}),
 ]
 #: every candidate: the course test and the acceleration compensation that follows it; no
 #: inflation of the gravity σ by the ‖f‖ mismatch (``acc_norm_adapt`` 3 lost to 0 in every
@@ -66,7 +63,7 @@ SIMS = ("car", "flight", "multirotor", "rover")
 def candidates() -> dict[str, dict]:
     out = {}
     for combo in itertools.product(*[list(v.items()) for _, v in AXES]):
-        name = "/".join(lbl for lbl, _ in combo if lbl)
+        name = "/".join(lbl for lbl, _ in combo)
         kw = dict(COMMON)
         for _, over in combo:
             kw.update(over)

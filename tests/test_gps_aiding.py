@@ -12,16 +12,25 @@ import math
 import numpy as np
 import pytest
 
-from mponav.estimators.course_check import CV_SIZE, cv_accumulate, cv_counts, cv_fix, cv_reset
+from mponav.estimators.course_check import (
+    CV_SIZE,
+    cv_accumulate,
+    cv_counts,
+    cv_decided,
+    cv_fix,
+    cv_reset,
+)
 
 G = 9.80665
 TOL, SIG_V, A_MIN, BETA, N_EV, GAP = math.radians(10), 0.1, 0.7, math.radians(30), 3, 3.0
 
 
-def _drive(psi_of_t, v_n_of_t, crab_rad=0.0, rate_hz=100.0, T=40.0, mag_err=math.nan):
+def _drive(psi_of_t, v_n_of_t, crab_rad=0.0, rate_hz=100.0, T=40.0, mag_err=math.nan,
+           decided=None):
     """Run the test over a planar motion: heading ψ(t), NED velocity v(t) (GPS at 1 Hz),
     the body x axis at ``ψ`` and the accelerometer reading the exact specific force of
-    that motion (level vehicle).  Returns the validity per fix and the counts."""
+    that motion (level vehicle).  Returns the validity per fix and the counts (and appends
+:func:`cv_decided` per fix to ``decided`` when given)."""
     cv = np.zeros(CV_SIZE)
     cv_reset(cv)
     dt = 1.0 / rate_hz
@@ -40,6 +49,8 @@ def _drive(psi_of_t, v_n_of_t, crab_rad=0.0, rate_hz=100.0, T=40.0, mag_err=math
             v = v_n_of_t(t)
             valid.append(cv_fix(cv, t, v, t_prev_fix, v_prev, 2.0, TOL, SIG_V, A_MIN, BETA, N_EV,
                                 GAP, mag_err))
+            if decided is not None:
+                decided.append(cv_decided(cv))
             t_prev_fix, v_prev = t, v.copy()
     return np.array(valid), cv_counts(cv)
 
@@ -108,6 +119,34 @@ def test_slow_fixes_give_no_heading_and_reset_the_evidence():
     assert valid[12:19].all() and not valid[19:25].any()
 
 
+def test_decided_says_forward_sideways_or_not_yet():
+    """``cv_decided``: 0 before any evidence, 1 once the course is a heading (forward),
+    -1 once the accelerations showed sideways motion: the three cases of the "auto"
+    acceleration compensation."""
+    fwd, side = [], []
+    _drive(_psi, _velocity(_psi), decided=fwd)
+    _drive(_psi, _velocity(lambda t: _psi(t) + math.pi / 2), decided=side)
+    assert fwd[0] == side[0] == 0.0
+    assert fwd[-1] == 1.0 and 1.0 not in side and side[-1] == -1.0
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "open (issue 10): the coherent sums forget one manoeuvre slowly (0.9 per fix), so a "
+    "single acceleration keeps voting at the following fixes; asking for fresh energy per "
+    "decision fixed this noise-free case but changed nothing on noisy data (GPS noise adds "
+    "energy every fix), so it was not kept"))
+def test_one_coherent_interval_is_not_enough_evidence():
+    """Each decision of the acceleration check is one piece of evidence: a vehicle that
+    accelerates along x once (a take-off, a gust) and then holds its speed should not make
+    the course a heading with ``n_evidence`` = 3."""
+    def v(t):
+        s = 8.0 + (2.0 if 10.0 <= t < 11.0 else 0.0) * (t - 10.0) + (2.0 if t >= 11.0 else 0.0)
+        return np.array([s, 0.0, 0.0])
+
+    valid, c = _drive(lambda t: 0.0, v, T=30.0)
+    assert c["course_check_along_x"] >= 1 and not valid.any(), c
+
+
 # ---- the filters on the simulated vehicles --------------------------------------------------
 
 #: the course test and the acceleration compensation that follows it (the defaults)
@@ -146,8 +185,8 @@ def test_course_is_used_only_when_along_x_on_simulated_vehicles(sim_logs, scenar
 @pytest.mark.parametrize(("method", "scenario"), [
     ("ekf", "multirotor"), ("ekf", "rover"), ("mpo", "multirotor"),
     pytest.param("mpo", "rover", marks=pytest.mark.xfail(strict=True, reason=(
-        "open (issue 10/11): the MPO's heading on the simulated rover is worse with the "
-        "GPS course than without it"))),
+        "open (issue 10/11): the MPO's roll on the simulated rover is 0.30° with GPS "
+        "against 0.26° without (pitch 0.21° against 0.36°)"))),
 ])
 def test_gps_never_makes_tilt_worse_on_simulated_vehicles(sim_logs, scenario, method):
     """With GPS, roll and pitch at least as good as without it (a 5 % + 0.02° allowance for

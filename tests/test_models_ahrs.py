@@ -123,3 +123,15 @@ def test_initial_attitude_from_one_sample():
     np.testing.assert_allclose(r.euler_from_q_wxyz(q), e, atol=1e-12)
     q = m.initial_attitude(C.T @ [0, 0, -9.8], np.zeros(3), False, 0.0)
     np.testing.assert_allclose(r.euler_from_q_wxyz(q)[:2], e[:2], atol=1e-12)
+
+
+def test_tilt_only_gravity_row_drops_the_heading_column_only():
+    """``tilt_only``: with a horizontal acceleration in ``f_n`` the full Jacobian has a
+    heading column; the tilt-only one is the same with that column zeroed."""
+    C, _ = random_attitudes(3)
+    f_n = np.array([0.7, -1.2, -9.81])
+    _, H = m.gravity_measurement(C[1], f_n)
+    _, Ht = m.gravity_measurement(C[1], f_n, True)
+    assert np.abs(H[:, 2]).max() > 0.1
+    np.testing.assert_array_equal(Ht[:, 2], 0.0)
+    np.testing.assert_array_equal(Ht[:, [0, 1, 3, 4, 5]], H[:, [0, 1, 3, 4, 5]])

@@ -452,7 +452,11 @@ def gravity_innovation(s, p, t, C_nb):
         # axis: the heading may be far off (a magnetometer disturbed by a car body), and
         # the GPS acceleration resolved with a wrong heading tilts the estimate.  Leave
         # the horizontal acceleration out and widen the gravity σ by its size instead.
-        sig_extra = math.sqrt(f_n[0] ** 2 + f_n[1] ** 2)
+        # (less what the GPS velocity noise alone puts into a difference of two fixes:
+        # a slow vehicle's noise is not an acceleration to be afraid of)
+        dtf = s[S_T_FIX] - s[S_T_FIX_PREV]
+        noise2 = 4.0 * p[P_CV_SIGV] ** 2 / dtf**2 if dtf > 0.0 else 0.0
+        sig_extra = math.sqrt(max(f_n[0] ** 2 + f_n[1] ** 2 - noise2, 0.0))
         f_n[0] = 0.0
         f_n[1] = 0.0
     f_n[2] -= p[P_G]
