@@ -22,8 +22,10 @@ from mponav.estimators.course_check import (
     CV_SIZE,
     CV_VALID,
     cv_accumulate,
+    cv_counts,
     cv_decided,
     cv_fix,
+    cv_note,
     cv_reset,
 )
 from mponav.models.ahrs import (
@@ -701,8 +703,6 @@ def stream_arrays(log):
 
 
 def counters(s) -> dict:
-    from mponav.estimators.course_check import cv_counts
-
     return {**{k: int(s[i]) for k, i in COUNTERS.items()}, **cv_counts(s[S_CV : S_CV + CV_SIZE])}
 
 
@@ -710,10 +710,4 @@ def course_note(s, p, log) -> str | None:
     """The note saying for how long the GPS course was used as a heading, and why not."""
     if p[P_USE_COURSE] == 0.0 or log.gps is None or not len(log.gps) or p[P_CV_ON] == 0.0:
         return None
-    c = counters(s)
-    note = (f"GPS course used as heading for {c['course_heading_s']:.0f} s of "
-            f"{log.duration:.0f} s (the course test found the vehicle moving along its "
-            f"body x axis on {c['course_check_along_x']} fixes, not on "
-            f"{c['course_check_not_along_x']}; course and gyro turned differently on "
-            f"{c['course_check_turn_mismatch']})")
-    return note
+    return cv_note(counters(s), log.duration)

@@ -52,6 +52,7 @@ __all__ = [
     "cv_counts",
     "cv_decided",
     "cv_fix",
+    "cv_note",
     "cv_reset",
 ]
 
@@ -220,6 +221,17 @@ def cv_fix(cv, t, v_n, t_prev, v_prev, min_speed, tol, sigma_v, a_min, beta_tol,
     cv[CV_COURSE] = course
     cv[CV_GYAW_FIX] = cv[CV_GYAW]
     return cv[CV_VALID] > 0.0
+
+
+def cv_note(counts: dict, duration_s: float) -> str:
+    """The note of every filter with the test: for how long the course was a heading, and
+    why not (``counts`` as from :func:`cv_counts`)."""
+    c = counts
+    return (f"GPS course used as heading for {c['course_heading_s']:.0f} s of "
+            f"{duration_s:.0f} s (the course test found the vehicle moving along its "
+            f"body x axis on {c['course_check_along_x']} fixes, not on "
+            f"{c['course_check_not_along_x']}; course and gyro turned differently on "
+            f"{c['course_check_turn_mismatch']})")
 
 
 def cv_counts(cv) -> dict:

@@ -71,7 +71,14 @@ from numba import njit
 
 from mponav.earth import OMEGA_IE as _OMEGA_IE
 from mponav.errors import ConfigError, MissingStreamError
-from mponav.estimators.course_check import CV_SIZE, cv_accumulate, cv_counts, cv_fix, cv_reset
+from mponav.estimators.course_check import (
+    CV_SIZE,
+    cv_accumulate,
+    cv_counts,
+    cv_fix,
+    cv_note,
+    cv_reset,
+)
 from mponav.ins.strapdown import radii_nb, strapdown_step
 from mponav.models.ahrs import (
     course_innovation,
@@ -818,15 +825,10 @@ def counters(s) -> dict:
 
 def course_note(s, p, log) -> str | None:
     """The note saying for how long the GPS course was used as a heading, and why not
-    (the text of :func:`mponav.estimators.ahrs_core.course_note`)."""
+    (:func:`mponav.estimators.course_check.cv_note`, as the AHRS filters)."""
     if p[P_COURSE_AID] == 0.0 or p[P_CV_ON] == 0.0 or log.gps is None or not len(log.gps):
         return None
-    c = counters(s)
-    return (f"GPS course used as heading for {c['course_heading_s']:.0f} s of "
-            f"{log.duration:.0f} s (the course test found the vehicle moving along its "
-            f"body x axis on {c['course_check_along_x']} fixes, not on "
-            f"{c['course_check_not_along_x']}; course and gyro turned differently on "
-            f"{c['course_check_turn_mismatch']})")
+    return cv_note(counters(s), log.duration)
 
 
 def kernel_rejections(s) -> dict:
