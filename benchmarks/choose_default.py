@@ -8,7 +8,11 @@ one noise model).  Every candidate runs on every real dataset with a reference (
 offset-removed heading; BROAD: mean total RMSE) of the better of ``ekf``/``mpo``, divided
 by VQF's on the same sensors (real data: the acceptance asks for at most 1.25) or, on the
 simulations, where VQF has no GPS and is no yardstick, by the best that any candidate
-reaches there.  The objective is the mean over datasets of the log of that ratio.
+reaches there.  The objective, in order: a set must keep issue 4's calibration target
+(on the simulated car an offline harmonic calibration lowers the heading MAE at least 3×
+for ``ekf`` and ``mpo``, :func:`_calibration_check`, pinned by tests/test_mag_apply.py);
+then the fewest real datasets above 1.25 (the acceptance); then the mean over datasets of
+the log of the ratio.
 
 * the **choice**: the candidate with the lowest objective over all datasets (in-sample:
   it looked at all of them);
@@ -112,6 +116,29 @@ def _run_candidate(args):
     return label, rows
 
 
+def _calibration_check(args):
+    """Issue 4's target for one candidate: on the simulated car (seed 0, course aiding on)
+    an offline harmonic calibration from GPS course makes the heading MAE at least 3×
+    lower, for ``ekf`` and ``mpo``.  Returns ``(label, {method: none / calibrated})``."""
+    label, kw = args
+    from mponav.calibration import HarmonicCalibration
+    from mponav.calibration.apply import harmonic_pairs_from_log
+    from mponav.estimators import make_estimator
+    from mponav.evaluation.metrics import attitude_metrics
+    from mponav.sim import simulate
+
+    log = simulate("car", seed=0)
+    _, pm, pr, _ = harmonic_pairs_from_log(log, "gps-course",
+                                           declination_rad=log.meta["declination_rad"])
+    cal = HarmonicCalibration.fit(pm, pr)
+
+    def yaw(est):
+        return attitude_metrics(est, log.reference)["yaw"]["mae_deg"]
+
+    return label, {m: yaw(make_estimator(m, **kw).run(log))
+                   / yaw(make_estimator(m, **kw).run(log, mag_cal=cal)) for m in ("ekf", "mpo")}
+
+
 def _figures(rows) -> dict[str, dict[str, dict[str, float]]]:
     """{dataset: {method: {angle: figure}}}: BROAD the mean over its trials (its protocol),
     every other log on its own (``arducopter/10-12-18``), as the acceptance counts them."""
@@ -164,6 +191,15 @@ def main(argv=None) -> int:
             cache_path.parent.mkdir(parents=True, exist_ok=True)
             cache_path.write_text(json.dumps(cache))
             print(f"# {i + 1}/{len(todo)} {label} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
+    cal_cache = cache.setdefault("calibration", {})
+    todo = [(lbl, kw) for lbl, kw in cands.items() if lbl not in cal_cache]
+    with ProcessPoolExecutor(max_workers=a.jobs) as ex:
+        for label, gain in ex.map(_calibration_check, todo):
+            cal_cache[label] = gain
+            cache_path.write_text(json.dumps(cache))
+    if todo:
+        print(f"# calibration check of {len(todo)} sets ({time.perf_counter() - t0:.0f} s)",
+              file=sys.stderr)
     figs = {lbl: _figures(cache[lbl]) for lbl in cands}
     vqf = _figures(cache["vqf"])
     datasets = sorted(next(iter(figs.values())))
@@ -182,16 +218,37 @@ def main(argv=None) -> int:
              if np.isfinite(ref(ds)[k]) and ref(ds)[k] > 0]
         return max(r) if r else math.nan
 
+    def fails(lbl, keep):
+        """Real datasets where the acceptance (within 1.25× VQF) fails."""
+        return sum(worst_ratio(lbl, ds) > 1.25 for ds in keep if not ds.startswith("sim-"))
+
+    def cal_ok(lbl):
+        """Issue 4's target holds (tests/test_mag_apply.py pins it for the defaults)."""
+        return min(cal_cache[lbl].values()) >= 3.0
+
     def objective(lbl, keep):
-        return float(np.mean([math.log(worst_ratio(lbl, ds)) for ds in keep]))
+        """(issue 4's calibration target broken, acceptance failures on real data, mean log
+        ratio): a set that breaks the calibration target comes last, then fewest failures."""
+        return (0 if cal_ok(lbl) else 1, fails(lbl, keep),
+                float(np.mean([math.log(worst_ratio(lbl, ds)) for ds in keep])))
 
     chosen = min(cands, key=lambda lbl: objective(lbl, datasets))
     ranking = sorted(cands, key=lambda lbl: objective(lbl, datasets))
-    print("candidates (axes: " + ", ".join(n for n, _ in AXES) + "), best first; "
-          "objective = mean log(worst angle / VQF; simulations: / grid best)")
+    print("candidates (axes: " + ", ".join(n for n, _ in AXES) + "), best first by "
+          "(real datasets failing 1.25× VQF, mean log(worst angle / VQF; simulations: "
+          "/ grid best))")
     for lbl in ranking[:8]:
-        print(f"  {lbl:<28} {objective(lbl, datasets):.3f}  " + " ".join(
+        c, f, o = objective(lbl, datasets)
+        gain = "/".join(f"{g:.1f}" for g in cal_cache[lbl].values())
+        print(f"  {lbl:<28} cal×{gain:<9} {f} {o:.3f}  " + " ".join(
             f"{ds}:{worst_ratio(lbl, ds):.2f}" for ds in datasets))
+    for rule, key in (("the mean log ratio alone", lambda lbl: objective(lbl, datasets)[2]),
+                      ("failures, then the mean log ratio", lambda lbl: objective(lbl, datasets)[1:])):
+        other = min(cands, key=key)
+        if other != chosen:
+            c, f, o = objective(other, datasets)
+            print(f"(by {rule}: {other}, {o:.3f}, {f} failing, calibration gain "
+                  + "/".join(f"{g:.1f}" for g in cal_cache[other].values()) + ")")
     print(f"chosen on all datasets (in-sample): {chosen}")
     print("\nleave one dataset out: the candidate chosen on the others, scored on the one left out")
     print(f"{'dataset':<16} {'chosen-without':<28} {'figure (held out)':<30} {'chosen (in-sample)':<30} VQF")

@@ -128,3 +128,34 @@ def test_harmonic_calibration_widens_the_disturbance_checks():
     assert heading_cal_tolerances(user, cal) == (user, "")
     assert heading_cal_tolerances(AhrsParams(), "online-harmonic")[0].mag_norm_tol == 0.25
     assert heading_cal_tolerances(AhrsParams(), object())[1] == ""
+
+
+def test_first_course_after_a_magnetometer_heading_resets_the_yaw_variance():
+    """EKF: the magnetometer's many samples collapse the yaw variance although their
+    errors do not average out; the first course filtered in meets a yaw variance of at
+    least ``mag_heading_sigma_rad²`` with no cross terms (the bias learned against the
+    magnetometer is not corrected by it), once."""
+    from mponav.estimators.ekf import _first_course
+
+    p = AhrsParams().to_array()
+    s = core.new_state()
+    s[core.S_YAW_OK] = core.YAW_FROM_MAG
+    rng = np.random.default_rng(0)
+    A = rng.standard_normal((6, 6)) * 1e-3
+    P = A @ A.T + 1e-8 * np.eye(6)
+    P0 = P.copy()
+    _first_course(s, P, p)
+    assert P[2, 2] == pytest.approx(AhrsParams().mag_heading_sigma_rad ** 2)
+    assert not np.delete(P[2], 2).any() and not np.delete(P[:, 2], 2).any()
+    keep = [0, 1, 3, 4, 5]
+    np.testing.assert_array_equal(P[np.ix_(keep, keep)], P0[np.ix_(keep, keep)])
+    assert s[core.S_YAW_OK] == core.YAW_FROM_COURSE
+    P1 = P.copy()
+    _first_course(s, P, p)  # only the first course
+    np.testing.assert_array_equal(P, P1)
+    # without the course test (every course a heading) nothing changes
+    s2 = core.new_state()
+    s2[core.S_YAW_OK] = core.YAW_FROM_MAG
+    P2 = P0.copy()
+    _first_course(s2, P2, AhrsParams(course_check=False).to_array())
+    np.testing.assert_array_equal(P2, P0)

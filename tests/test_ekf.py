@@ -89,7 +89,7 @@ def test_ekf_accuracy_on_simulated_scenarios(sim_logs, scenario):
     """Acceptance (issue 2): roll/pitch MAE < 0.5°, yaw MAE < 2° on the fixed-seed logs,
     with the simulated vehicles' own noise model (profile ``sim-vehicle``, the defaults
     of the time).  The one default set chosen on every real log (issue 10) misses it on
-    the fixed-wing's roll (0.73°; docs/results.md §0): see the next test."""
+    the fixed-wing's yaw (3.05°; docs/results.md §0): see the next test."""
     from mponav.profiles import SIM_VEHICLE_PARAMS
 
     log = sim_logs[scenario]
@@ -101,8 +101,9 @@ def test_ekf_accuracy_on_simulated_scenarios(sim_logs, scenario):
 @pytest.mark.parametrize("scenario", [
     "car",
     pytest.param("flight", marks=pytest.mark.xfail(strict=True, reason=(
-        "open (issue 10/11): with the one default set the simulated fixed-wing's roll MAE "
-        "is 0.73° (0.29° with its own noise model, profile sim-vehicle)"))),
+        "open (issue 10/11): with the one default set the simulated fixed-wing's yaw MAE "
+        "is 3.05° (1.95° with its own noise model, profile sim-vehicle); roll and pitch "
+        "0.37° / 0.42° pass"))),
 ])
 def test_ekf_accuracy_on_simulated_scenarios_with_the_defaults(sim_logs, scenario):
     """Issue 2's acceptance with the one default parameter set."""

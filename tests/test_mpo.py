@@ -153,8 +153,8 @@ def test_mpo_accuracy_beside_the_ekf(sim_logs, scenario):
 
 @pytest.mark.parametrize("scenario", ["car", "flight"])
 @pytest.mark.xfail(strict=True, reason=(
-    "open (issue 11): with the one default set the MPO is 1.8× the EKF on the simulated "
-    "car's roll and 1.9-2.6× on every angle of the fixed-wing"))
+    "open (issue 11): with the one default set the MPO is 1.7× the EKF on the simulated "
+    "car's roll and 2.1-3.7× on every angle of the fixed-wing"))
 def test_mpo_accuracy_beside_the_ekf_with_the_defaults(sim_logs, scenario):
     log = sim_logs[scenario]
     ekf = _mae(log, EkfAhrs().run(log))

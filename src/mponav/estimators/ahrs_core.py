@@ -264,8 +264,10 @@ class AhrsParams:
     #: (1 s beat 0 and 2 s in the default-choice grid; BROAD alone prefers 2 s)
     acc_lowpass_s: float = 1.0
     #: let the gravity update correct the heading too: with a compensated horizontal
-    #: acceleration the specific force depends on the heading, so an error in that
-    #: acceleration (1 Hz GPS differences lag a multirotor's manoeuvres) turns the heading
+    #: acceleration the specific force depends on the heading (the heading is observable
+    #: in turns and accelerations); False (default) drops that column: the acceleration
+    #: is known too poorly (1 Hz GPS), and with it on a calibrated magnetometer's heading
+    #: on the simulated car is 0.39° instead of 0.18° (issue 4's 3× target breaks)
     gravity_heading: bool = False
     #: the gyro bias estimate is clipped to ± this per axis, rad/s (VQF's ``biasClip``, 2 °/s):
     #: a heading source that disagrees with the gyro for long (a magnetometer tens of degrees

@@ -78,6 +78,22 @@ def kf_update(P, nu, H, r, gate, heading_only=False):
 
 
 @njit(cache=True)
+def _first_course(s, P, p):
+    """The first course filtered into a heading that came from the magnetometer alone:
+    that heading's uncertainty is the magnetometer's σ, not the covariance its many
+    samples collapsed to (their errors, iron and a vehicle body, do not average out), and
+    the bias learned against it is not to be corrected by the course: the yaw variance
+    becomes at least ``mag_heading_sigma_rad²`` with no cross terms."""
+    if s[core.S_YAW_OK] != core.YAW_FROM_MAG or p[core.P_CV_ON] == 0.0:
+        return
+    v = max(P[2, 2], p[core.P_SIG_MAG] ** 2)
+    P[2, :] = 0.0
+    P[:, 2] = 0.0
+    P[2, 2] = v
+    s[core.S_YAW_OK] = core.YAW_FROM_COURSE
+
+
+@njit(cache=True)
 def _heading_reset(s, P, p, nu, r, source=core.YAW_FROM_MAG):
     d_b = core.yaw_reset(s, nu, source)
     P[2, :] = 0.0
@@ -118,6 +134,7 @@ def ekf_step(s, P, p, t, gyr, acc, mags, gps):
                 _heading_reset(s, P, p, nu, r, core.YAW_FROM_COURSE)
                 C = dcm_from_quat(s[core.S_Q : core.S_Q + 4])
                 continue
+            _first_course(s, P, p)
             dx, gated = kf_update(P, np.array([nu]), H, r, p[core.P_GATE_HEADING])
             s[core.S_N_COURSE] += 1.0
             s[core.S_N_COURSE_GATED] += 1.0 if gated else 0.0
@@ -290,6 +307,7 @@ def ekf_reference_run(log, params: AhrsParams | None = None) -> np.ndarray:
                     _heading_reset.py_func(s, P, p, nu, r, core.YAW_FROM_COURSE)
                     C = m.dcm_from_quat.py_func(s[0:4])
                     continue
+                _first_course.py_func(s, P, p)
                 C, _ = update(np.array([nu]), H, r, p[core.P_GATE_HEADING])
         if core.core_acc_ready.py_func(s, p, acc[k]):
             n_block = s[core.S_ACC_N]
