@@ -31,7 +31,10 @@ The course is a heading (``valid``) once ``n_evidence`` pieces of evidence have 
 collected since the last break, and it stays one until a check fails, the vehicle slows
 below ``min_speed`` (a stop may be followed by a reversal), or the chain of fast fixes is
 broken by more than ``max_gap`` seconds.  Straight driving at constant speed gives no new
-evidence but keeps what was collected, as long as check 1 holds.
+evidence but keeps what was collected, as long as check 1 holds.  Each decision of
+check 2 is one piece of evidence (a single coherent interval, a take-off, is not enough);
+:func:`cv_decided` says which of three states the test is in (along x, not along x, no
+evidence yet), which the "auto" acceleration compensation of the AHRS filters follows.
 
 The test's memory lives in a slice ``cv`` of the filter's state (``CV_SIZE`` slots) so
 that streaming, batch runs and saved states all carry it.
