@@ -286,3 +286,41 @@ def test_native_meta_warnings_printed_once(capsys, tmp_path):
     assert code == 0, err
     assert err.count("note: warning: accelerometer sign looks wrong") == 1
     assert err.count("note: hand made") == 1
+
+
+def _sim_log(seconds=20.0):
+    from mponav.sim import simulate
+
+    return simulate("car", seed=3, duration_s=seconds)
+
+
+@pytest.mark.parametrize("method", ["ekf", "mpo", "ins-ekf", "ins-mpo"])
+def test_a_gps_velocity_with_one_nan_component_is_treated_as_missing(method):
+    """Isolated NaN samples are skipped: one NaN east velocity made the EKF's update fail
+    (LinAlgError) and the MPO's design refuse a non-finite F."""
+    log = _sim_log()
+    log.gps.v_n[5, 1] = np.nan
+    sanitize(log)
+    assert np.isnan(log.gps.v_n[5]).all() and np.isfinite(log.gps.lat[5])
+    assert any("1 GPS velocity with a non-finite component" in n for n in log.meta["notes"])
+    est = make_estimator(method).run(log)
+    assert np.isfinite(est.q_wxyz[len(est.t) // 2 :]).all()
+    again = sanitize(log)  # idempotent
+    assert sum("non-finite component" in n for n in again.meta["notes"]) == 1
+
+
+@pytest.mark.parametrize("method", ["ekf", "mpo", "ins-ekf", "ins-mpo"])
+def test_a_zero_magnetometer_field_is_no_measurement(method):
+    """A magnetometer reading exactly zero (dead, disconnected) ended in ZeroDivisionError
+    in every filter: all-zero drops the stream, a few zero samples are dropped and counted."""
+    log = _sim_log()
+    log.mag.mag_b[:] = 0.0
+    sanitize(log)
+    assert log.mag is None and any("every sample reads a zero field" in n for n in log.meta["notes"])
+    assert np.isfinite(make_estimator(method).run(log).q_wxyz[-100:]).all()
+    log = _sim_log()
+    n = len(log.mag)
+    log.mag.mag_b[10:13] = 0.0
+    sanitize(log)
+    assert len(log.mag) == n - 3
+    assert any("3 magnetometer samples reading a zero field dropped" in m for m in log.meta["notes"])

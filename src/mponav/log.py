@@ -413,7 +413,29 @@ def sanitize(log: SensorLog, path=None, *, row_name=None) -> SensorLog:
         n_bad = int((~ok).sum())
         if n_bad:
             skipped[name] = skipped.get(name, 0) + n_bad
-            setattr(log, name, s.subset(ok))
+            s = s.subset(ok)
+            setattr(log, name, s)
+        if name == "mag":
+            # a field of exactly zero on every axis is no measurement (a dead or
+            # disconnected sensor): it has no direction and no norm to check against
+            zero = ~(np.abs(s.mag_b) > 0.0).any(axis=1)
+            if zero.all():
+                log.mag = None
+                note("magnetometer dropped: every sample reads a zero field (a dead or "
+                     "disconnected sensor)")
+            elif zero.any():
+                log.mag = s.subset(~zero)
+                note(f"{_plural(int(zero.sum()), 'magnetometer sample')} reading a zero field "
+                     "dropped (a dead or disconnected sensor)")
+        if name == "gps":
+            # a velocity with one component missing is missing: the filters use all three
+            fin = np.isfinite(s.v_n)
+            part = fin.any(axis=1) & ~fin.all(axis=1)
+            if part.any():
+                s.v_n = s.v_n.copy()
+                s.v_n[part] = np.nan
+                note(f"{_plural(int(part.sum()), 'GPS velocity')} with a non-finite component "
+                     "treated as missing (the position of those fixes is kept)")
     if log.reference is not None:
         r = log.reference
         n_t = len(r.t) if r.t.ndim == 1 else -1

@@ -692,8 +692,11 @@ def stream_arrays(log):
     else:
         mag = np.zeros((0, 3))
         mag_hi = np.zeros(len(t), dtype=np.int64)
-    if log.gps is not None and len(log.gps):
-        g = log.gps
+    g = log.gps
+    if g is not None and len(g):
+        # the AHRS uses the GPS velocity only: a fix without one carries nothing for it
+        g = g.subset(np.isfinite(g.v_n).all(axis=1))
+    if g is not None and len(g):
         speed = np.hypot(g.v_n[:, 0], g.v_n[:, 1])
         course = np.arctan2(g.v_n[:, 1], g.v_n[:, 0])
         gps = np.ascontiguousarray(np.column_stack([g.t, g.v_n, course, speed]))
