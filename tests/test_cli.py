@@ -98,7 +98,7 @@ def patched_log(monkeypatch, tmp_path):
 
 
 def run_cli(capsys, *argv):
-    code = cli.main(list(argv))
+    code = cli.main([str(a) for a in argv])
     out, err = capsys.readouterr()
     return code, out, err
 

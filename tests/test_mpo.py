@@ -151,10 +151,12 @@ def test_mpo_accuracy_beside_the_ekf(sim_logs, scenario):
     assert np.all(mpo <= 1.5 * ekf), (mpo, ekf)
 
 
-@pytest.mark.parametrize("scenario", ["car", "flight"])
-@pytest.mark.xfail(strict=True, reason=(
-    "open (issue 11): with the one default set the MPO is 1.7× the EKF on the simulated "
-    "car's roll and 2.1-3.7× on every angle of the fixed-wing"))
+@pytest.mark.parametrize("scenario", [
+    "car",
+    pytest.param("flight", marks=pytest.mark.xfail(strict=True, reason=(
+        "open (issue 11): with the one default set the MPO is 2.1-3.7× the EKF on every "
+        "angle of the simulated fixed-wing"))),
+])
 def test_mpo_accuracy_beside_the_ekf_with_the_defaults(sim_logs, scenario):
     log = sim_logs[scenario]
     ekf = _mae(log, EkfAhrs().run(log))

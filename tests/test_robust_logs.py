@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_cli import one_line_error, run_cli  # the suite's CLI helpers
 
-from mponav.cli import main as cli
 from mponav.errors import ConfigError, LogFormatError
 from mponav.estimators import available_methods, make_estimator
 from mponav.io import read_log
@@ -50,17 +50,6 @@ def _repeat_line(k: int):
     return lambda L: L[: k + 2] + [L[k + 1]] + L[k + 2:]
 
 
-def run_cli(capsys, *argv):
-    code = cli.main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def one_line_error(err: str) -> str:
-    lines = [l for l in err.splitlines() if l.startswith("mponav: error:")]
-    assert len(lines) == 1, err
-    assert "Traceback" not in err
-    return lines[0]
 
 
 # ---- repeated and backward timestamps ----------------------------------------------------

@@ -18,6 +18,7 @@ import numpy as np
 from numba import njit
 
 from mponav.errors import ConfigError
+from mponav.estimators import course_check as cc
 from mponav.estimators.course_check import (
     CV_SIZE,
     CV_VALID,
@@ -184,18 +185,18 @@ class AhrsParams:
     #: a car or an aircraft
     course_check: bool = True
     #: the course and the gyro heading must turn together within this between fixes, rad
-    course_check_tol_rad: float = math.radians(10.0)
+    course_check_tol_rad: float = cc.TOL_RAD
     #: GPS velocity noise per axis for the course noise ``σ_v/|v|`` in that test, m/s
     gps_vel_sigma_m_s: float = 0.1
     #: horizontal acceleration (accelerometer and GPS) above which a fix says whether the
     #: vehicle moves along its x axis, m/s²
-    course_check_acc_m_s2: float = 0.7
+    course_check_acc_m_s2: float = cc.ACC_M_S2
     #: ... it does when the crab angle between the two accelerations is below this, rad
-    course_check_crab_rad: float = math.radians(30.0)
+    course_check_crab_rad: float = cc.CRAB_RAD
     #: fixes of such evidence before the course is used as a heading
-    course_check_evidence: int = 3
+    course_check_evidence: int = cc.N_EVIDENCE
     #: fast fixes further apart than this break the test's chain, s
-    course_check_gap_s: float = 3.0
+    course_check_gap_s: float = cc.GAP_S
     #: a magnetometer heading within ``course_check_crab_rad`` of the course on
     #: ``course_check_evidence`` consecutive fixes counts as evidence too
     course_check_mag_agree: bool = True
@@ -628,6 +629,17 @@ def yaw_reset(s, nu, source=YAW_FROM_MAG):
     s[S_YAW_OK] = source
     rotate_lowpass(s, C_old, dcm_from_quat(s[S_Q : S_Q + 4]))
     return d_b
+
+
+@njit(cache=True)
+def first_course(s, p):
+    """True for the first course filtered into (not replacing, :func:`course_realign`) a
+    heading that came from the magnetometer alone, with the course test on; the heading
+    source becomes the course.  The EKF then widens its yaw variance (``ekf._first_course``)."""
+    if s[S_YAW_OK] != YAW_FROM_MAG or p[P_CV_ON] == 0.0:
+        return False
+    s[S_YAW_OK] = YAW_FROM_COURSE
+    return True
 
 
 @njit(cache=True)

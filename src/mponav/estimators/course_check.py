@@ -59,6 +59,14 @@ __all__ = [
     "cv_reset",
 ]
 
+#: The test's defaults, shared by the AHRS (``AhrsParams``) and INS (``InsParams``)
+#: parameters of the same names (``course_check_tol_rad`` etc.)
+TOL_RAD = math.radians(10.0)
+ACC_M_S2 = 0.7
+CRAB_RAD = math.radians(30.0)
+N_EVIDENCE = 3
+GAP_S = 3.0
+
 CV_T = 0  # time of the last fast fix
 CV_COURSE = 1  # course at that fix, rad
 CV_GYAW_FIX = 2  # gyro heading at that fix

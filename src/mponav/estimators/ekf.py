@@ -79,18 +79,22 @@ def kf_update(P, nu, H, r, gate, heading_only=False):
 
 @njit(cache=True)
 def _first_course(s, P, p):
-    """The first course filtered into a heading that came from the magnetometer alone:
-    that heading's uncertainty is the magnetometer's σ, not the covariance its many
-    samples collapsed to (their errors, iron and a vehicle body, do not average out), and
-    the bias learned against it is not to be corrected by the course: the yaw variance
-    becomes at least ``mag_heading_sigma_rad²`` with no cross terms."""
-    if s[core.S_YAW_OK] != core.YAW_FROM_MAG or p[core.P_CV_ON] == 0.0:
-        return
+    """The first course filtered into a heading that came from the magnetometer alone
+    (:func:`ahrs_core.first_course`): that heading's uncertainty is the magnetometer's σ,
+    not the covariance its many samples collapsed to (their errors, iron and a vehicle
+    body, do not average out), and the bias learned against it is not to be corrected by
+    the course: the yaw variance becomes at least ``mag_heading_sigma_rad²`` with no
+    cross terms."""
+    if core.first_course(s, p):
+        _widen_yaw(P, p)
+
+
+@njit(cache=True)
+def _widen_yaw(P, p):
     v = max(P[2, 2], p[core.P_SIG_MAG] ** 2)
     P[2, :] = 0.0
     P[:, 2] = 0.0
     P[2, 2] = v
-    s[core.S_YAW_OK] = core.YAW_FROM_COURSE
 
 
 @njit(cache=True)
@@ -307,7 +311,8 @@ def ekf_reference_run(log, params: AhrsParams | None = None) -> np.ndarray:
                     _heading_reset.py_func(s, P, p, nu, r, core.YAW_FROM_COURSE)
                     C = m.dcm_from_quat.py_func(s[0:4])
                     continue
-                _first_course.py_func(s, P, p)
+                if core.first_course.py_func(s, p):
+                    _widen_yaw.py_func(P, p)
                 C, _ = update(np.array([nu]), H, r, p[core.P_GATE_HEADING])
         if core.core_acc_ready.py_func(s, p, acc[k]):
             n_block = s[core.S_ACC_N]

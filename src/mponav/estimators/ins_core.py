@@ -71,6 +71,7 @@ from numba import njit
 
 from mponav.earth import OMEGA_IE as _OMEGA_IE
 from mponav.errors import ConfigError, MissingStreamError
+from mponav.estimators import course_check as cc
 from mponav.estimators.course_check import (
     CV_SIZE,
     cv_accumulate,
@@ -268,17 +269,17 @@ class InsParams:
     course_check: bool = True
     #: the course and the gyro heading must turn together within this between fixes, rad
     #: (the course noise in that test is ``gps_vel_sigma_m_s / |v|``)
-    course_check_tol_rad: float = math.radians(10.0)
+    course_check_tol_rad: float = cc.TOL_RAD
     #: horizontal acceleration (accelerometer and GPS) above which a fix says whether the
     #: vehicle moves along its x axis, m/s²
-    course_check_acc_m_s2: float = 0.7
+    course_check_acc_m_s2: float = cc.ACC_M_S2
     #: ... it does when the crab angle between the two accelerations is below this, rad;
     #: also: a magnetometer heading within this of the course is filtered, not replaced
-    course_check_crab_rad: float = math.radians(30.0)
+    course_check_crab_rad: float = cc.CRAB_RAD
     #: fixes of such evidence before the course is used as a heading
-    course_check_evidence: int = 3
+    course_check_evidence: int = cc.N_EVIDENCE
     #: fast fixes further apart than this break the test's chain, s
-    course_check_gap_s: float = 3.0
+    course_check_gap_s: float = cc.GAP_S
     #: a magnetometer heading (the latest accepted sample, tilt-compensated with the
     #: current attitude) within ``course_check_crab_rad`` of the course on
     #: ``course_check_evidence`` consecutive fixes counts as evidence too

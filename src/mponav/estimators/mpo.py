@@ -271,6 +271,7 @@ def mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps):
                 core.yaw_reset(s, nu, core.YAW_FROM_COURSE)
                 C = model.dcm_from_quat(s[core.S_Q : core.S_Q + 4])
                 continue
+            core.first_course(s, p)  # the heading source is the course from now on
             scale = core.gate_scale(nu * nu / r, p[core.P_GATE_HEADING])
             s[core.S_N_COURSE] += 1.0
             s[core.S_N_COURSE_GATED] += 1.0 if scale > 1.0 else 0.0
