@@ -9,7 +9,9 @@ heading after removing one constant offset (the circular mean of the heading err
 the log: a mounting or declination offset), against the log's reference; BROAD: the mean
 over its trials of the total RMSE of its protocol.  Logs whose reference heading is not
 usable (the data README says so; ``meta["reference_heading_valid"] is False``) are scored
-on roll and pitch only.  The peers get the same sensors as mponav's methods (9-D where the
+on roll and pitch only.  The last column, ``raw hdg``, is the heading MAE without removing
+the offset: the offset-removed figure rewards a heading that stays wrong by a constant
+(VQF on the comma2k19 car follows its disturbed magnetometer 60° off).  The peers get the same sensors as mponav's methods (9-D where the
 magnetometer is used, 6-D where it is not), at their documented defaults.
 
     python3 benchmarks/realdata_defaults.py [--data DIR] [--methods ekf,mpo,vqf]
@@ -82,6 +84,8 @@ def _score(dataset: str, est, log) -> dict:
         off = float(np.arctan2(np.mean(np.sin(e)), np.mean(np.cos(e)))) if e.size else math.nan
         out["heading"] = angle_stats(wrap_pi(e - off))["mae_deg"]
         out["offset"] = math.degrees(off)
+        # the raw heading error too: removing an offset rewards a heading that stays wrong
+        out["heading_raw"] = angle_stats(e)["mae_deg"]
     return out
 
 
@@ -161,7 +165,8 @@ def _mean(rs, k):
 
 
 def _print(rows, methods):
-    print(f"{'dataset':<12} {'log':<9} {'method':<8} {'roll':>7} {'pitch':>7} {'heading':>8} {'total':>7}")
+    print(f"{'dataset':<12} {'log':<9} {'method':<8} {'roll':>7} {'pitch':>7} {'heading':>8} {'total':>7}"
+          f" {'raw hdg':>8}")
     for ds, by_m in rows.items():
         logs = [r["log"] for r in next(iter(by_m.values()))]
         groups = [("mean", None)] if ds == "broad" else [(lg, lg) for lg in logs]
@@ -171,11 +176,12 @@ def _print(rows, methods):
                 rs = [r for r in by_m.get(m, []) if lg is None or r["log"] == lg]
                 if not rs:
                     continue
-                figs[m] = {k: _mean(rs, k) for k in ("roll", "pitch", "heading", "total")}
+                figs[m] = {k: _mean(rs, k) for k in ("roll", "pitch", "heading", "total", "heading_raw")}
                 f = figs[m]
                 print(f"{ds:<12} {label:<9} {m:<8} " + " ".join(
                     f"{f[k]:{w}.3f}" if np.isfinite(f[k]) else " " * (w - 1) + "-"
-                    for k, w in (("roll", 7), ("pitch", 7), ("heading", 8), ("total", 7))))
+                    for k, w in (("roll", 7), ("pitch", 7), ("heading", 8), ("total", 7),
+                                 ("heading_raw", 8))))
             if {"ekf", "mpo", "vqf"} <= set(figs):
                 parts = []
                 for k in ("roll", "pitch", "heading", "total"):

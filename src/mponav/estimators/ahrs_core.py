@@ -72,9 +72,11 @@ S_N_COURSE_GATED = 41
 S_N_GPS_STALE = 42
 S_GYR_SUM = 43  # 3, gyro samples summed over the gravity-update block (for the ZARU)
 S_N_ZARU = 46
+S_N_MAG_COURSE = 47  # magnetometer samples refused: far off a heading the course test backs
 S_FLP = 48  # 3, low-passed measured specific force in NED (acc_lowpass_s > 0)
 S_PLP = 51  # 3, the same low-pass of its prediction (gravity + vehicle acceleration)
 S_LP_INIT = 54  # 1 once the low-pass holds a value
+S_MAG_OFF = 55  # 1 while the magnetometer heading is known to be off a validated course
 S_CV = 56  # CV_SIZE slots: the course-as-heading test (:mod:`.course_check`)
 S_RLP_G = S_CV + CV_SIZE  # 3, low-passed gyro (rest detection from the IMU)
 S_RLP_A = S_RLP_G + 3  # 3, low-passed accelerometer
@@ -88,6 +90,7 @@ COUNTERS = {
     "mag_updates": S_N_MAG,
     "mag_rejected_disturbed": S_N_MAG_DISTURBED,
     "mag_gated": S_N_MAG_GATED,
+    "mag_rejected_course": S_N_MAG_COURSE,
     "course_updates": S_N_COURSE,
     "course_gated": S_N_COURSE_GATED,
     "zero_rate_updates": S_N_ZARU,
@@ -510,9 +513,32 @@ def mag_innovation(s, p, t, C_nb, mag_b):
     ):
         s[S_N_MAG_DISTURBED] += 1.0
         return False, nu, H, 0.0, dt
+    if mag_off_course(s, p, nu):
+        s[S_N_MAG_COURSE] += 1.0
+        return False, nu, H, 0.0, dt
     s[S_T_MAG] = t
     sig = p[P_SIG_MAG]
     return True, nu, H, sig * sig, dt
+
+
+@njit(cache=True)
+def mag_off_course(s, p, nu):
+    """True when a magnetometer heading (innovation ``nu``) must not correct a heading
+    that the GPS course holds.  A car body can turn the field tens of degrees without
+    changing its norm or dip (comma2k19: 60°); the soft gate still let such a heading pull
+    a course-backed estimate 5° off.  Once the course test backs the course as a heading
+    and the magnetometer is further than the test's crab tolerance from it, the
+    magnetometer is refused, and stays refused (through stops and turns without a course)
+    until its heading comes back within that tolerance."""
+    if p[P_CV_ON] == 0.0:
+        return False
+    far = abs(nu) > p[P_CV_BETA]
+    if not far:
+        s[S_MAG_OFF] = 0.0
+        return False
+    if s[S_YAW_OK] == YAW_FROM_COURSE and s[S_CV + CV_VALID] > 0.0:
+        s[S_MAG_OFF] = 1.0
+    return s[S_MAG_OFF] > 0.0
 
 
 @njit(cache=True)
@@ -727,4 +753,10 @@ def course_note(s, p, log) -> str | None:
     """The note saying for how long the GPS course was used as a heading, and why not."""
     if p[P_USE_COURSE] == 0.0 or log.gps is None or not len(log.gps) or p[P_CV_ON] == 0.0:
         return None
-    return cv_note(counters(s), log.duration)
+    c = counters(s)
+    note = cv_note(c, log.duration)
+    if c["mag_rejected_course"]:
+        note += (f"; the magnetometer was refused on {c['mag_rejected_course']} samples: its "
+                 f"heading was more than {math.degrees(p[P_CV_BETA]):.0f}° off the course "
+                 "the test backed (a vehicle body turning the field)")
+    return note
