@@ -27,6 +27,17 @@ values) and repairs what can be repaired without guessing, counting every droppe
   time goes back the fewest samples that leave it increasing are dropped
   (``meta["out_of_order_samples"]["reference"]``).
 
+Values no sensor measures are not used either (:data:`PLAUSIBLE`): a sensor timestamp beyond
+±1e10 s is an error naming the row (a wrong time unit or a corrupted value); an IMU sample
+with a gyroscope axis above 1000 rad/s or an accelerometer axis above 1e5 m/s², a
+magnetometer axis above 0.1 T, a GPS fix outside latitude ±90°, longitude [-180°, 360°) or
+altitude [-1 km, 100 km] are dropped and counted (``meta["implausible_samples"]``); a GPS or
+reference velocity above 1e4 m/s and a reference position out of range are treated as
+missing; a magnetometer or GPS stream that does not overlap the IMU in time is dropped.
+Each is said in a note, and so are IMU and magnetometer time gaps (:func:`time_gap_note`;
+an IMU gap over an hour is an error) and a median accelerometer norm far from 1 g (a wrong
+unit?).
+
 Non-finite reference *attitudes* are kept (they are skipped when metrics are computed).
 Reader warnings (``meta["warnings"]``) and the timestamp repairs a reader made itself
 (``meta["timestamp_repairs"]``) are copied into the notes too, so that :func:`log_notes`
@@ -44,6 +55,7 @@ import numpy as np
 from mponav.errors import LogFormatError
 
 __all__ = [
+    "PLAUSIBLE",
     "GpsStream",
     "ImuStream",
     "MagStream",
@@ -53,6 +65,28 @@ __all__ = [
     "sample_counts",
     "sanitize",
 ]
+
+
+#: Limits beyond which a value is not a measurement (a corrupted value or a wrong unit).
+PLAUSIBLE = {
+    "time_s": 1e10,  # |t|: about 317 years in seconds (Unix time in s is 1.7e9)
+    "gyr_rad_s": 1e3,  # per axis: 57 000 deg/s; MEMS gyroscopes saturate below 100 rad/s
+    "acc_mps2": 1e5,  # per axis: about 10 000 g
+    "mag_uT": 1e5,  # per axis: 0.1 T (MEMS magnetometers saturate below 5 mT)
+    "mag_au": 1e12,  # per axis, arbitrary units (raw counts)
+    "alt_m": (-1e3, 1e5),  # above the ellipsoid (or sea level)
+    "speed_mps": 1e4,  # per NED axis
+}
+#: A median accelerometer norm outside this range (in g) gets a note: a wrong unit (g read
+#: as m/s², mg, ...) or not a specific force; any vehicle's median is about 1 g.
+ACC_NORM_RANGE_G = (0.5, 2.0)
+STANDARD_GRAVITY = 9.80665
+#: An IMU time step longer than max(GAP_MIN_S, GAP_FACTOR x the median step) is a gap (a note).
+GAP_MIN_S = 1.0
+GAP_FACTOR = 50.0
+#: An IMU time gap longer than this (s) is refused: no attitude survives an hour without a
+#: sample, and it is two logs joined or a corrupted timestamp.
+MAX_IMU_GAP_S = 3600.0
 
 
 def _arr(x, ncol=None):
@@ -259,13 +293,25 @@ def _time_keep(t, stream: str, path, row_name, *, reference: bool) -> tuple[np.n
         raise LogFormatError(path, f"{where}: time must be a 1-D column")
     if len(t) == 0:
         raise LogFormatError(path, f"{where}: no samples")
-    info = {"duplicate": 0, "nonfinite": 0, "out_of_order": 0, "first": ""}
+    info = {"duplicate": 0, "nonfinite": 0, "out_of_order": 0, "first": "", "implausible": 0}
     keep = np.isfinite(t)
     if not keep.all():
         bad = int(np.flatnonzero(~keep)[0])
         if not reference:
             raise LogFormatError(path, f"{where}: non-finite timestamp at {_row_text(row_name, stream, bad)}")
         info["nonfinite"] = int((~keep).sum())
+        if not keep.any():
+            return keep, info
+    huge = keep & (np.abs(np.where(keep, t, 0.0)) > PLAUSIBLE["time_s"])
+    if huge.any():
+        bad = int(np.flatnonzero(huge)[0])
+        if not reference:
+            raise LogFormatError(
+                path, f"{where}: implausible timestamp {t[bad]:.6g} s at {_row_text(row_name, stream, bad)} "
+                f"(beyond ±{PLAUSIBLE['time_s']:g} s: a wrong time unit or a corrupted value)")
+        info["implausible"] = int(huge.sum())
+        info["implausible_first"] = f"first at {_row_text(row_name, stream, bad)}, t={t[bad]:.6g}"
+        keep &= ~huge
         if not keep.any():
             return keep, info
     idx = np.flatnonzero(keep)
@@ -359,21 +405,68 @@ def _repair_notes(repairs) -> list[str]:
     return out
 
 
+def _implausible(name: str, s) -> tuple[np.ndarray, str]:
+    """Mask of the samples of sensor stream ``name`` holding a value no sensor measures
+    (:data:`PLAUSIBLE`), and the limits in words."""
+    P = PLAUSIBLE
+    with np.errstate(invalid="ignore"):
+        if name == "imu":
+            bad = (np.abs(s.gyr_b) > P["gyr_rad_s"]).any(axis=1) | (np.abs(s.acc_b) > P["acc_mps2"]).any(axis=1)
+            return bad, f"a gyroscope axis above {P['gyr_rad_s']:g} rad/s or an accelerometer axis above {P['acc_mps2']:g} m/s^2"
+        if name == "mag":
+            lim, unit = (P["mag_uT"], "uT") if s.unit == "uT" else (P["mag_au"], s.unit)
+            return (np.abs(s.mag_b) > lim).any(axis=1), f"an axis above {lim:g} {unit}"
+        lo, hi = P["alt_m"]
+        bad = (np.abs(s.lat) > np.pi / 2) | (s.lon < -np.pi) | (s.lon >= 2 * np.pi) | (s.alt < lo) | (s.alt > hi)
+        return bad, (f"latitude outside ±90 deg, longitude outside [-180, 360) deg or altitude outside "
+                     f"[{lo:g}, {hi:g}] m")
+
+
+def _first_value(name: str, s, i: int) -> str:
+    """The most extreme value of sample ``i`` of a sensor stream, as ``column = value``."""
+    if name in ("imu", "mag"):
+        cols = (("gyr", s.gyr_b), ("acc", s.acc_b)) if name == "imu" else (("mag", s.mag_b),)
+        return max((abs(float(a[i, j])), f"{c}_{'xyz'[j]} = {float(a[i, j]):.6g}")
+                   for c, a in cols for j in range(3))[1]
+    return (f"lat = {np.degrees(s.lat[i]):.6g} deg, lon = {np.degrees(s.lon[i]):.6g} deg, "
+            f"alt = {s.alt[i]:.6g} m")
+
+
+def time_gap_note(t, row_name=None, stream: str = "imu", orig=None) -> str | None:
+    """A note on the gaps of a time column: steps longer than ``max(GAP_MIN_S, GAP_FACTOR x
+    the median step)``, how many, the longest and where; None without one."""
+    t = np.asarray(t, dtype=float)
+    if len(t) < 3:
+        return None
+    dt = np.diff(t)
+    thr = max(GAP_MIN_S, GAP_FACTOR * float(np.median(dt)))
+    gaps = np.flatnonzero(dt > thr)
+    if not len(gaps):
+        return None
+    j = int(gaps[np.argmax(dt[gaps])])
+    row = int(orig[j + 1]) if orig is not None else j + 1
+    return (f"{_plural(len(gaps), f'{stream} time gap')} longer than {thr:.3g} s (the longest "
+            f"{dt[j]:.6g} s, from t={t[j]:.6f} to the sample at {_row_text(row_name, stream, row)}); "
+            "the samples on both sides are used")
+
+
 def sanitize(log: SensorLog, path=None, *, row_name=None) -> SensorLog:
     """Check a log and repair what needs no guess (see the module docstring); returns ``log``.
 
     Raises :class:`LogFormatError` naming ``path`` (or the stream) for shape mismatches,
-    non-finite or decreasing sensor timestamps and streams that are entirely NaN/Inf.
+    non-finite, implausible or decreasing sensor timestamps and streams that are entirely
+    NaN/Inf or implausible.
     ``row_name(stream, i)`` says where sample ``i`` (0-based, as given) of a stream is in
     the file (e.g. ``"line 12"``); without it messages say ``"row i+1"``.  Counts of what
-    was dropped go to ``meta["skipped_samples"]`` (non-finite), ``meta["duplicate_samples"]``
-    and ``meta["out_of_order_samples"]`` (only when not empty) and into ``meta["notes"]``.
-    Calling it again on its own result changes nothing.
+    was dropped go to ``meta["skipped_samples"]`` (non-finite), ``meta["duplicate_samples"]``,
+    ``meta["out_of_order_samples"]`` and ``meta["implausible_samples"]`` (only when not
+    empty) and into ``meta["notes"]``.  Calling it again on its own result changes nothing.
     """
     meta = log.meta
     skipped = sample_counts(meta.get("skipped_samples"))
     duplicates = sample_counts(meta.get("duplicate_samples"))
     out_of_order = sample_counts(meta.get("out_of_order_samples"))
+    implausible = sample_counts(meta.get("implausible_samples"))
     notes = _as_note_list(meta.get("notes"))
 
     def note(text: str) -> None:
@@ -404,6 +497,7 @@ def sanitize(log: SensorLog, path=None, *, row_name=None) -> SensorLog:
                 if n_t >= 0 and len(v) != n_t:
                     raise LogFormatError(path, f"{where}: extra column {k} has {len(v)} rows but t has {n_t}")
         keep, info = _time_keep(s.t, name, path, row_name, reference=False)
+        orig = np.flatnonzero(keep)  # each kept sample's index as given (to name its row)
         if not keep.all():
             s = s.subset(keep)
             setattr(log, name, s)
@@ -414,7 +508,39 @@ def sanitize(log: SensorLog, path=None, *, row_name=None) -> SensorLog:
         if n_bad:
             skipped[name] = skipped.get(name, 0) + n_bad
             s = s.subset(ok)
+            orig = orig[ok]
             setattr(log, name, s)
+        bad, limits = _implausible(name, s)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            first = f"{_row_text(row_name, name, int(orig[i]))}: {_first_value(name, s, i)}"
+            if bad.all():
+                raise LogFormatError(path, f"{where}: every sample holds an implausible value "
+                                     f"({limits}; first at {first})")
+            implausible[name] = implausible.get(name, 0) + int(bad.sum())
+            note(f"{_plural(int(bad.sum()), f'{name} sample')} with an implausible value dropped "
+                 f"({limits}; first at {first})")
+            s = s.subset(~bad)
+            orig = orig[~bad]
+            setattr(log, name, s)
+        if name == "imu" and len(s.t) > 1:
+            dt = np.diff(s.t)
+            j = int(np.argmax(dt))
+            if dt[j] > MAX_IMU_GAP_S:
+                raise LogFormatError(
+                    path, f"{where}: time gap of {dt[j]:.6g} s (t={s.t[j]:.6f} then {s.t[j + 1]:.6f} at "
+                    f"{_row_text(row_name, name, int(orig[j + 1]))}): more than {MAX_IMU_GAP_S:g} s without "
+                    "a sample is two logs joined or a corrupted timestamp; split the log there")
+        if name in ("imu", "mag"):
+            gap = time_gap_note(s.t, row_name, name, orig)
+            if gap:
+                note(gap)
+        if name == "imu":
+            g_norm = float(np.median(np.linalg.norm(s.acc_b, axis=1)))
+            lo, hi = ACC_NORM_RANGE_G
+            if not lo * STANDARD_GRAVITY <= g_norm <= hi * STANDARD_GRAVITY:
+                note(f"the accelerometer's median norm is {g_norm:.4g} m/s^2 where gravity gives "
+                     f"{STANDARD_GRAVITY:.2f}: is its unit right (m/s^2, or g) and is it the specific force?")
         if name == "mag":
             # a field of exactly zero on every axis is no measurement (a dead or
             # disconnected sensor): it has no direction and no norm to check against
@@ -436,6 +562,17 @@ def sanitize(log: SensorLog, path=None, *, row_name=None) -> SensorLog:
                 s.v_n[part] = np.nan
                 note(f"{_plural(int(part.sum()), 'GPS velocity')} with a non-finite component "
                      "treated as missing (the position of those fixes is kept)")
+            with np.errstate(invalid="ignore"):
+                fast = (np.abs(s.v_n) > PLAUSIBLE["speed_mps"]).any(axis=1)
+            if fast.any():
+                i = int(np.flatnonzero(fast)[0])
+                s.v_n = s.v_n.copy()
+                s.v_n[fast] = np.nan
+                note(f"{_plural(int(fast.sum()), 'GPS velocity')} above {PLAUSIBLE['speed_mps']:g} m/s "
+                     f"treated as missing (first at {_row_text(row_name, 'gps', int(orig[i]))}; the "
+                     "position of those fixes is kept)")
+    for name in ("mag", "gps"):
+        _drop_if_apart(log, name, note)
     if log.reference is not None:
         r = log.reference
         n_t = len(r.t) if r.t.ndim == 1 else -1
@@ -446,14 +583,19 @@ def sanitize(log: SensorLog, path=None, *, row_name=None) -> SensorLog:
             if a is not None and n_t >= 0 and len(a) != n_t:
                 raise LogFormatError(path, f"reference stream: {c} has {len(a)} rows but t has {n_t}")
         keep, info = _time_keep(r.t, "reference", path, row_name, reference=True)
+        r_orig = np.flatnonzero(keep)
         if not keep.any():
             r = log.reference = None
-            note("reference dropped: every timestamp is NaN or Inf (nothing to score against)")
+            note("reference dropped: every timestamp is NaN, Inf or implausible (nothing to score against)")
         elif not keep.all():
             r = r.subset(keep)
             log.reference = r
         if info["nonfinite"]:
             skipped["reference"] = skipped.get("reference", 0) + info["nonfinite"]
+        if info["implausible"]:
+            implausible["reference"] = implausible.get("reference", 0) + info["implausible"]
+            note(f"{_plural(info['implausible'], 'reference sample')} with an implausible timestamp "
+                 f"(beyond ±{PLAUSIBLE['time_s']:g} s) dropped ({info['implausible_first']})")
         dropped_duplicates("reference", info)
         if info["out_of_order"]:
             out_of_order["reference"] = out_of_order.get("reference", 0) + info["out_of_order"]
@@ -464,16 +606,23 @@ def sanitize(log: SensorLog, path=None, *, row_name=None) -> SensorLog:
         r = log.reference
         if not np.isfinite(r.q_wxyz).all(axis=1).any():
             raise LogFormatError(path, "reference stream: every attitude sample is NaN or Inf")
-        norm = np.linalg.norm(r.q_wxyz, axis=1)
-        ok = np.isfinite(norm)
-        if ok.any() and (np.abs(norm[ok] - 1.0) > 1e-3).any():
-            raise LogFormatError(path, "reference stream: quaternions are not unit length (expected qw,qx,qy,qz)")
+        with np.errstate(over="ignore", invalid="ignore"):
+            norm = np.linalg.norm(r.q_wxyz, axis=1)
+        ok = ~np.isnan(norm)  # NaN: tracking lost (kept, not scored); Inf: not a quaternion
+        off = ok & ~(np.abs(norm - 1.0) <= 1e-3)
+        if off.any():
+            i = int(np.flatnonzero(off)[0])
+            raise LogFormatError(path, "reference stream: quaternions are not unit length (expected "
+                                 f"qw,qx,qy,qz; norm {norm[i]:.6g} at "
+                                 f"{_row_text(row_name, 'reference', int(r_orig[i]))})")
+        _plausible_reference_nav(r, note, row_name, r_orig)
     for n in _repair_notes(meta.get("timestamp_repairs")):
         note(n)
     for w in _as_note_list(meta.get("warnings")):
         note(f"warning: {w}")
     meta["skipped_samples"] = skipped
-    for key, counts in (("duplicate_samples", duplicates), ("out_of_order_samples", out_of_order)):
+    for key, counts in (("duplicate_samples", duplicates), ("out_of_order_samples", out_of_order),
+                        ("implausible_samples", implausible)):
         if counts:
             meta[key] = counts
         else:
@@ -481,3 +630,40 @@ def sanitize(log: SensorLog, path=None, *, row_name=None) -> SensorLog:
     if notes or "notes" in meta:
         meta["notes"] = notes
     return log
+
+
+def _drop_if_apart(log: SensorLog, name: str, note) -> None:
+    """A magnetometer or GPS stream whose time span does not overlap the IMU's cannot be used
+    with it (a wrong clock or time unit): dropped, with a note."""
+    s = getattr(log, name)
+    if s is None or not len(s) or not len(log.imu):
+        return
+    t0, t1 = float(log.imu.t[0]), float(log.imu.t[-1])
+    if s.t[-1] < t0 or s.t[0] > t1:
+        setattr(log, name, None)
+        note(f"{name} stream dropped: its time (t={s.t[0]:.6g}..{s.t[-1]:.6g} s) does not overlap "
+             f"the IMU's (t={t0:.6g}..{t1:.6g} s): a different clock or time unit?")
+
+
+def _plausible_reference_nav(r: ReferenceStream, note, row_name, orig) -> None:
+    """A reference position or velocity out of range is treated as missing (NaN), with a note:
+    the reference only scores the estimate, so it never stops a run."""
+    lo, hi = PLAUSIBLE["alt_m"]
+    with np.errstate(invalid="ignore"):
+        if r.has_position:
+            bad = ((np.abs(r.lat) > np.pi / 2) | (r.lon < -np.pi) | (r.lon >= 2 * np.pi)
+                   | (r.alt < lo) | (r.alt > hi))
+            if bad.any():
+                i = int(np.flatnonzero(bad)[0])
+                r.lat, r.lon, r.alt = (np.where(bad, np.nan, a) for a in (r.lat, r.lon, r.alt))
+                note(f"{_plural(int(bad.sum()), 'reference position')} out of range (latitude ±90 deg, "
+                     f"longitude [-180, 360) deg, altitude [{lo:g}, {hi:g}] m) treated as missing "
+                     f"(first at {_row_text(row_name, 'reference', int(orig[i]))})")
+        if r.v_n is not None and r.v_n.ndim == 2:
+            fast = (np.abs(r.v_n) > PLAUSIBLE["speed_mps"]).any(axis=1)
+            if fast.any():
+                i = int(np.flatnonzero(fast)[0])
+                r.v_n = np.where(fast[:, None], np.nan, r.v_n)
+                note(f"{_plural(int(fast.sum()), 'reference velocity')} above "
+                     f"{PLAUSIBLE['speed_mps']:g} m/s treated as missing (first at "
+                     f"{_row_text(row_name, 'reference', int(orig[i]))})")

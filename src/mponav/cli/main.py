@@ -21,8 +21,11 @@ compare also take ``--declination DEG``, ``--location LAT,LON[,ALT]``, ``--date 
 Output: results (tables) go to stdout; notes, progress bars and "wrote ..." lines go to
 stderr, and ``-q`` silences them.  Errors: every :class:`~mponav.errors.MponavError` and
 OSError becomes one line ``mponav: error: <message>`` and exit status 2 (argparse usage
-errors too); Ctrl-C exits 130; an unexpected exception prints one line and exit status 1
-(``--debug`` shows the traceback instead).
+errors too); an error about the log that names no file (an estimator's "needs a GPS stream")
+is prefixed with the log's path; Ctrl-C exits 130; an unexpected exception prints one line
+and exit status 1 (``--debug`` shows the traceback instead).  A Python warning (numpy, a
+library) is never printed raw: a reader's becomes a note of the log, an estimator's a note
+of its run, any other one note line per kind at the end.
 
 Adding a subcommand: write ``_add_<name>(parser)`` (its arguments) and
 ``_cmd_<name>(args, ui) -> int`` (the work), and add one :class:`Command` to ``COMMANDS``.
@@ -118,13 +121,32 @@ def _make_estimators(names: Sequence[str], params: dict[str, dict] | None = None
     return {name: make_estimator(name, **(params or {}).get(name, {})) for name in names}
 
 
+#: The log the running command reads (set by :func:`_read_log`): an error about it that names
+#: no file is prefixed with it (an estimator's "needs a GPS stream" does not know the path).
+_current_log: list[str] = []
+
+
 def _read_log(path: str, fmt: str | None, opts=()):
     p = Path(path)
     if not p.exists():
         raise MponavError(f"{path}: no such file or folder")
     from mponav.io import read_log
 
-    return read_log(p, format=fmt, **dict(opts))
+    _current_log[:] = [str(path)]
+    # A reader's stray Python warning (numpy, h5py, ...) becomes one note of the log.
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        log = read_log(p, format=fmt, **dict(opts))
+    _reader_warnings(log, caught)
+    return log
+
+
+def _reader_warnings(log, caught) -> None:
+    """The warnings caught while reading, as notes of the log (``"reading: RuntimeWarning: ..."``)."""
+    from mponav.io._util import add_note
+
+    for n in _warning_notes(caught):
+        add_note(log.meta, f"reading: {n}")
 
 
 def _load_mag_cal(path: str | None, log, ui: Ui):
@@ -161,6 +183,20 @@ def _print_log_notes(log, ui: Ui) -> list[str]:
     return notes
 
 
+def _print_reader_notes(log, ui: Ui) -> list[str]:
+    """What the reader dropped, repaired or noticed (skipped samples, then the log's notes and
+    warnings, :func:`mponav.log.log_notes`), each once, for a command that runs no
+    estimator (convert, calibrate): without the stream costs of :func:`_print_log_notes`."""
+    from mponav.evaluation.report import skipped_notes
+    from mponav.log import log_notes
+
+    notes = skipped_notes(log)
+    notes += _new_notes(log_notes(log), notes)
+    for n in notes:
+        ui.note(n)
+    return notes
+
+
 def _run_one(name: str, estimator, log, ui: Ui, mag_cal, printed: list[str]):
     """Run one estimator with a progress bar; print its own notes not already said."""
     bar = ui.progress(name, len(log.imu))
@@ -183,10 +219,16 @@ def _run_one(name: str, estimator, log, ui: Ui, mag_cal, printed: list[str]):
     return est
 
 
+#: Warnings a user never needs to see (Python hides them by default too).
+_QUIET_WARNINGS = (DeprecationWarning, PendingDeprecationWarning, ImportWarning, ResourceWarning)
+
+
 def _warning_notes(caught) -> list[str]:
     """One line per warning category: the first message and how many more there were."""
     by_kind: dict[str, list[str]] = {}
     for w in caught:
+        if issubclass(w.category, _QUIET_WARNINGS):
+            continue
         by_kind.setdefault(w.category.__name__, []).append(_one_line(w.message))
     out = []
     for kind, msgs in by_kind.items():
@@ -578,12 +620,11 @@ def _add_convert(p):
 
 
 def _cmd_convert(args, ui: Ui) -> int:
-    from mponav.io import convert
+    from mponav.io import write_native
 
-    if not Path(args.input).exists():
-        raise MponavError(f"{args.input}: no such file or folder")
-    out = convert(args.input, args.output, format=args.format, overwrite=args.overwrite,
-                  **dict(args.opt))
+    log = _read_log(args.input, args.format, args.opt)
+    _print_reader_notes(log, ui)  # said here too, not only in the written meta.json
+    out = write_native(log, args.output, overwrite=args.overwrite)
     ui.info(f"wrote {out or args.output}")
     return 0
 
@@ -695,6 +736,25 @@ def _os_message(exc: OSError) -> str:
     return str(exc)
 
 
+def _path_args(args) -> list[str]:
+    """The file and folder arguments of a command (as given and as :class:`Path` spells them)."""
+    out = []
+    for key in ("log", "input", "output", "out", "json", "plot", "mag_cal", "params_file", "headings"):
+        v = getattr(args, key, None)
+        if isinstance(v, (str, Path)) and str(v):
+            out += [str(v), str(Path(v))]
+    return out
+
+
+def _error_text(exc: Exception, args) -> str:
+    """One line; an error raised once the log was being read that names no file is prefixed
+    with the log ("LOG: the log has no GPS stream")."""
+    text = _one_line(exc)
+    if _current_log and not any(p in text for p in _path_args(args)):
+        text = f"{_current_log[0]}: {text}"
+    return text
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit status (0 ok, 2 bad input, 130 interrupted)."""
     parser = build_parser()
@@ -707,27 +767,33 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     ui = Ui(quiet=args.quiet)
     err = sys.stderr
-    try:
-        return int(args._handler(args, ui) or 0)
-    except KeyboardInterrupt:
-        print(f"{PROG}: interrupted", file=err)
-        return 130
-    except MponavError as exc:
-        if args.debug:
-            raise
-        print(f"{PROG}: error: {_one_line(exc)}", file=err)
-        return 2
-    except OSError as exc:
-        if args.debug:
-            raise
-        print(f"{PROG}: error: {_one_line(_os_message(exc))}", file=err)
-        return 2
-    except Exception as exc:  # a bug: say so in one line, the traceback with --debug
-        if args.debug:
-            raise
-        print(f"{PROG}: error: unexpected {type(exc).__name__}: {_one_line(exc)} "
-              "(run with --debug for the traceback)", file=err)
-        return 1
+    _current_log.clear()
+    message = None
+    # A warning no step turned into a note (numpy, a library) is printed as one note line
+    # per kind at the end, never as a raw multi-line Python warning.
+    with warnings.catch_warnings(record=True) as caught:
+        try:
+            code = int(args._handler(args, ui) or 0)
+        except KeyboardInterrupt:
+            code, message = 130, f"{PROG}: interrupted"
+        except MponavError as exc:
+            if args.debug:
+                raise
+            code, message = 2, f"{PROG}: error: {_error_text(exc, args)}"
+        except OSError as exc:
+            if args.debug:
+                raise
+            code, message = 2, f"{PROG}: error: {_one_line(_os_message(exc))}"
+        except Exception as exc:  # a bug: say so in one line, the traceback with --debug
+            if args.debug:
+                raise
+            code, message = 1, (f"{PROG}: error: unexpected {type(exc).__name__}: {_one_line(exc)} "
+                                "(run with --debug for the traceback)")
+    for n in _warning_notes(caught):
+        ui.note(n)
+    if message is not None:
+        print(message, file=err)
+    return code
 
 
 if __name__ == "__main__":

@@ -41,13 +41,42 @@ def _header_line(path: Path) -> tuple[int, str]:
     raise LogFormatError(path, "empty file (expected a header line naming the columns)")
 
 
-def read_numeric_csv(path, delimiter: str = ",") -> tuple[list[str], np.ndarray]:
+def _unterminated_last_line(path: Path) -> bool:
+    """True when the file's last line holds data (not blank, not a ``#`` comment) and has no
+    line end: a file cut short may end inside a number there ("1.2345" read as "1.2")."""
+    with open(path, "rb") as fh:
+        fh.seek(0, 2)
+        size = fh.tell()
+        fh.seek(max(0, size - 65536))
+        tail = fh.read()
+    if not tail or tail.endswith((b"\n", b"\r")):
+        return False
+    last = tail.rsplit(b"\n", 1)[-1].decode("utf-8", errors="replace").strip()
+    return bool(last) and not last.startswith("#")
+
+
+def _cut_last_row(path: Path, lineno: int, notes: list | None) -> None:
+    """The unterminated last data row (line ``lineno``) is not used: said in ``notes``, or an
+    error when the caller keeps no notes."""
+    what = (f"line {lineno} (the last) has no line end: the file may be cut short inside it "
+            "(a cut number reads as a wrong value)")
+    if notes is None:
+        raise LogFormatError(path, what + "; end the file with a line end")
+    text = f"{path.name}: {what}, so that row is not used"
+    if text not in notes:
+        notes.append(text)
+
+
+def read_numeric_csv(path, delimiter: str = ",", *, notes: list | None = None) -> tuple[list[str], np.ndarray]:
     """Header names (stripped) and an ``(n_rows, n_columns)`` float array of a numeric CSV file.
 
     Blank lines and lines starting with ``#`` are skipped; a trailing delimiter on every line
     (an empty last header name) is tolerated; an empty field reads as NaN.  Errors name the file
     line (1-based, as an editor shows it) and the column: an empty file, a header without rows,
-    a field that is not a number, a line with fewer fields than the header (a truncated line).
+    a field that is not a number, a line with fewer or more fields than the header (a
+    truncated line; an extra field would shift the values after it).  A last data line without
+    a line end may be cut inside its last number: it is not used, and ``notes`` (a list the
+    reader puts into ``meta["notes"]``) says so; without ``notes`` it is an error.
     """
     path = Path(path)
     if not path.is_file():
@@ -56,8 +85,10 @@ def read_numeric_csv(path, delimiter: str = ",") -> tuple[list[str], np.ndarray]
         raise LogFormatError(path, "empty file (expected a header line naming the columns)")
     h_index, header = _header_line(path)
     names = [n.strip() for n in header.split(delimiter)]
+    n_trailing = 0
     while names and names[-1] == "":
         names.pop()  # trailing delimiter
+        n_trailing += 1
     if not names:
         raise LogFormatError(path, f"line {h_index + 1}: header names no columns")
     empty = [i for i, n in enumerate(names) if not n]
@@ -66,21 +97,34 @@ def read_numeric_csv(path, delimiter: str = ",") -> tuple[list[str], np.ndarray]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise LogFormatError(path, f"line {h_index + 1}: column name '{dup[0]}' appears twice in the header")
+    n = len(names)
+    cut = _unterminated_last_line(path)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # "input contained no data": reported below
+            # Every column is read, so a line with one field too many is not silently cut to
+            # the header's width (the slow path names it); the empty fields of a trailing
+            # delimiter read as 0 and are checked to be empty.
+            converters = {j: (lambda s: 0.0 if not s.strip() else np.nan)
+                          for j in range(n, n + n_trailing)}
             data = np.loadtxt(
-                path, delimiter=delimiter, skiprows=h_index + 1, usecols=range(len(names)), ndmin=2,
-                comments="#", dtype=float, encoding="utf-8-sig",
+                path, delimiter=delimiter, skiprows=h_index + 1, ndmin=2, comments="#",
+                dtype=float, encoding="utf-8-sig", converters=converters or None,
             )
-        fast_ok = True
+        fast_ok = data.shape[1] == n + n_trailing and not (data[:, n:] != 0).any()
+        data = data[:, :n]
     except ValueError:
         fast_ok = False
     if fast_ok and data.shape[0] > 0:
+        if cut:
+            _cut_last_row(path, data_line_numbers(path)[-1], notes)
+            data = data[:-1]
+            if data.shape[0] == 0:
+                raise LogFormatError(path, "header only, no data rows (the one row has no line end: cut short?)")
         return names, data
     # Slow path: find the exact problem (or parse empty fields as NaN).
     rows = []
-    n = len(names)
+    last_cut = 0
     with open(path, encoding="utf-8-sig", errors="replace") as fh:
         for lineno, line in enumerate(fh, start=1):
             if lineno <= h_index + 1:
@@ -114,6 +158,12 @@ def read_numeric_csv(path, delimiter: str = ",") -> tuple[list[str], np.ndarray]
                         path, f"line {lineno}, column '{names[j]}': cannot read '{f[:40]}' as a number"
                     ) from None
             rows.append(row)
+            last_cut = lineno if cut else 0
+    if last_cut:
+        _cut_last_row(path, last_cut, notes)
+        rows.pop()
+        if not rows:
+            raise LogFormatError(path, "header only, no data rows (the one row has no line end: cut short?)")
     if not rows:
         raise LogFormatError(path, "header only, no data rows")
     return names, np.array(rows, dtype=float)

@@ -141,9 +141,10 @@ def looks_ansfl(path) -> bool:
     return has_dot and has_air
 
 
-def read_dot_csv(path) -> dict:
-    """Columns of an Xsens DOT CSV export (name → array); tolerates the trailing comma."""
-    names, d = _util.read_numeric_csv(path)
+def read_dot_csv(path, notes: list | None = None) -> dict:
+    """Columns of an Xsens DOT CSV export (name → array); tolerates the trailing comma.
+    ``notes`` collects what the CSV reader says (a last line cut short, not used)."""
+    names, d = _util.read_numeric_csv(path, notes=notes)
     need = ["SampleTimeFine", "Acc_X", "Acc_Y", "Acc_Z", "Gyr_X", "Gyr_Y", "Gyr_Z"]
     _util.require_columns(path, names, need)
     return {n: d[:, i] for i, n in enumerate(names)}
@@ -559,7 +560,8 @@ def read_ansfl(
     dot_file, air_file = _session_files(path, int(dot))
     m = re.search(r"DOT(\d+)_", dot_file.name)
     dot = int(m.group(1)) if m else int(dot)  # a DOT file given by path names its unit
-    cols = read_dot_csv(dot_file)
+    csv_notes: list[str] = []
+    cols = read_dot_csv(dot_file, csv_notes)
     air = read_airdata(air_file)
     idx, n_reordered, n_dup = _util.repair_time_order(air["time"])
     air = {k: (v[idx] if isinstance(v, np.ndarray) else v) for k, v in air.items()}
@@ -598,6 +600,8 @@ def read_ansfl(
         "licence": LICENCE,
         "credit": CREDIT,
     }
+    for n in csv_notes:
+        _util.add_note(meta, n)
     if n_reordered or n_dup:
         meta["timestamp_repairs"] = {"airdata": {"reordered": n_reordered, "duplicates_dropped": n_dup}}
 

@@ -33,6 +33,8 @@ __all__ = ["BROAD_FIELDS", "looks_broad", "q_nb_from_opt_quat", "read_broad"]
 
 BROAD_FIELDS = ("imu_gyr", "imu_acc", "imu_mag", "opt_quat", "movement", "sampling_rate")
 _HDF5_SUFFIXES = (".hdf5", ".h5", ".hdf")
+#: ``sampling_rate`` (Hz) outside this range is not an IMU's (BROAD: 285.714 Hz).
+SAMPLING_RATE_RANGE_HZ = (10.0, 1e5)
 LICENCE = "CC BY 4.0"
 CREDIT = (
     "BROAD: D. Laidig, M. Caruso, A. Cereatti, T. Seel, 'BROAD - A Benchmark for Robust Inertial "
@@ -84,16 +86,38 @@ def _load_fields(path: Path) -> dict:
             return out
         except OSError as e:
             raise LogFormatError(path, f"cannot read HDF5 file: {e}") from None
+        except Exception as e:  # h5py raises KeyError, ValueError, RuntimeError on corrupted bytes
+            raise LogFormatError(
+                path, f"cannot read HDF5 file ({type(e).__name__}: {_one_line(e)}); truncated or corrupted?"
+            ) from None
     try:
         import scipy.io
 
         return scipy.io.loadmat(str(path))
     except Exception as e:
-        raise LogFormatError(path, f"cannot read MATLAB file ({type(e).__name__}: {e}); truncated or not a .mat?") from None
+        raise LogFormatError(path, f"cannot read MATLAB file ({type(e).__name__}: {_one_line(e)}); "
+                             "truncated or not a .mat?") from None
+
+
+def _one_line(e) -> str:
+    return " ".join(str(e).split())[:200]
+
+
+def _numeric(a, name, path) -> np.ndarray:
+    """``a`` as a float array; a field of text, objects or complex numbers is an error."""
+    a = np.asarray(a)
+    if a.dtype.kind == "c":
+        raise LogFormatError(path, f"field '{name}' holds complex numbers (expected real numbers)")
+    if a.dtype.kind not in "fiub":
+        what = "text" if a.dtype.kind in "SU" else f"{a.dtype} values"
+        raise LogFormatError(path, f"field '{name}' holds {what}, not numbers")
+    return a.astype(float)
 
 
 def _as_rows(a, ncol, name, path, n=None) -> np.ndarray:
-    a = np.asarray(a, dtype=float)
+    if name != "movement" and np.asarray(a).dtype.kind == "b":
+        raise LogFormatError(path, f"field '{name}' holds booleans, not measurements")
+    a = _numeric(a, name, path)
     if a.ndim == 1 and ncol == 1:
         a = a[:, None]
     if a.ndim != 2:
@@ -149,12 +173,25 @@ def read_broad(path) -> SensorLog:
     mag = _as_rows(f["imu_mag"], 3, "imu_mag", path, n)
     opt_quat = _as_rows(f["opt_quat"], 4, "opt_quat", path, n)
     movement = _as_rows(f["movement"], 1, "movement", path, n)[:, 0]
-    fs = float(np.asarray(f["sampling_rate"], dtype=float).ravel()[0])
-    if not (np.isfinite(fs) and fs > 0):
-        raise LogFormatError(path, f"sampling_rate must be a positive number, is {fs}")
+    if np.asarray(f["sampling_rate"]).dtype.kind == "b":
+        raise LogFormatError(path, "field 'sampling_rate' holds a boolean, not a number of Hz")
+    fs = _numeric(f["sampling_rate"], "sampling_rate", path)
+    if fs.size != 1:
+        raise LogFormatError(path, f"field 'sampling_rate' must be one number (Hz), has shape {fs.shape}")
+    fs = float(fs.ravel()[0])
+    lo, hi = SAMPLING_RATE_RANGE_HZ
+    if not (np.isfinite(fs) and lo <= fs <= hi):
+        raise LogFormatError(path, f"field 'sampling_rate' must be a number of Hz within [{lo:g}, {hi:g}], is {fs:g}")
     t = np.arange(n) / fs
 
     flip = _util.FRD_FROM_ZUP
+    with np.errstate(over="ignore", invalid="ignore"):
+        norm = np.linalg.norm(opt_quat, axis=1)
+    off = ~np.isnan(norm) & ~(np.abs(norm - 1.0) <= 1e-3)  # NaN: tracking lost (kept)
+    if off.any():
+        i = int(np.flatnonzero(off)[0])
+        raise LogFormatError(path, f"field 'opt_quat': row {i + 1} is not a unit quaternion "
+                             f"(norm {norm[i]:.6g}; NaN marks lost tracking)")
     q_nb = q_nb_from_opt_quat(opt_quat)
     valid = np.isfinite(movement) & (movement != 0)
     meta = {

@@ -86,7 +86,8 @@ def read_generic_csv(
         raise ConfigError("give a time column (columns['t']) or rate_hz")
     M = _util.body_frame_matrix(frame)
 
-    names, d = _util.read_numeric_csv(path, delimiter=delimiter)
+    csv_notes: list[str] = []
+    names, d = _util.read_numeric_csv(path, delimiter=delimiter, notes=csv_notes)
     wanted = [cols[k] for k in ("t", *_IMU_KEYS, *_MAG_KEYS) if k in cols]
     _util.require_columns(path, names, wanted)
 
@@ -127,6 +128,8 @@ def read_generic_csv(
         meta["units"]["mag"] = unit
     else:
         _util.add_note(meta, "no magnetometer columns given: no magnetometer stream")
+    for n in csv_notes:
+        _util.add_note(meta, n)
     acc_b = acc @ M.T
     _warn_gravity_sign(acc_b, meta)
     log = SensorLog(imu=ImuStream(t, gyr @ M.T, acc_b), mag=mag, meta=meta)

@@ -96,9 +96,12 @@ META_KEYS = {
     "skipped_samples": "recounted by the reader (information only)",
     "duplicate_samples": "recounted by the reader (information only)",
     "out_of_order_samples": "recounted by the reader (information only)",
+    "implausible_samples": "recounted by the reader (information only)",
+    "location": "an object {\"lat_deg\": ..., \"lon_deg\": ...[, \"alt_m\": ...]} (degrees "
+                "within [-90, 90] and [-180, 360), metres), or null",
 }
 #: Counts the reader makes itself; a meta.json value is moved to ``<key>_in_source``.
-_RECOUNTED = ("skipped_samples", "duplicate_samples", "out_of_order_samples")
+_RECOUNTED = ("skipped_samples", "duplicate_samples", "out_of_order_samples", "implausible_samples")
 
 
 def _type_name(v) -> str:
@@ -179,6 +182,8 @@ def check_meta(meta: dict, path=None) -> dict:
         meta["heading_reference"] = v.strip().lower()
     if "position_known" in meta and not isinstance(meta["position_known"], bool):
         bad("position_known")
+    if meta.get("location") is not None:
+        _check_location(meta["location"], bad)
     for key in ("date", "start_time_utc", "start_date"):
         if key in meta and meta[key] is not None:
             v = meta[key]
@@ -201,6 +206,23 @@ def check_meta(meta: dict, path=None) -> dict:
                 meta, f"meta.json: '{key}' ignored ({text[:40]} is not an object of sample counts "
                 "such as {\"imu\": 3}); the reader counts what it drops itself")
     return meta
+
+
+def _check_location(v, bad) -> None:
+    """``location`` as the estimators read it (:func:`mponav.estimators.common.resolve_declination`)."""
+    if not isinstance(v, dict):
+        bad("location")
+    for k in ("lat_deg", "lon_deg", "alt_m"):
+        if k not in v or (k == "alt_m" and v[k] is None):
+            if k != "alt_m":
+                bad("location", f"has no '{k}'")
+            continue
+        x = v[k]
+        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+            bad("location", f"has {k} = {json.dumps(x)[:40]}")
+    lat, lon = v["lat_deg"], v["lon_deg"]
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon < 360.0):
+        bad("location", f"has latitude {lat:g}, longitude {lon:g} (out of range)")
 
 
 def _read_meta(folder: Path) -> dict:
@@ -239,8 +261,12 @@ def _units(meta: dict, meta_path: Path) -> dict:
         u = {"mag": u}
     if not isinstance(u, dict):
         raise LogFormatError(meta_path, "'units' must be an object such as {\"mag\": \"uT\"} or a string")
-    if "mag_unit" in meta and "mag" not in u:
-        u = dict(u, mag=meta["mag_unit"])
+    if "mag_unit" in meta:
+        if "mag" not in u:
+            u = dict(u, mag=meta["mag_unit"])
+        elif _util.mag_unit(meta["mag_unit"], meta_path) != _util.mag_unit(u["mag"], meta_path):
+            raise LogFormatError(meta_path, f"'mag_unit' {meta['mag_unit']!r} and units.mag "
+                                 f"{u['mag']!r} disagree (give one of them)")
     return dict(u)
 
 
@@ -286,7 +312,8 @@ def read_native(path) -> SensorLog:
     gyr_scale = _util.unit_factor(_util.GYR_UNITS, units.get("gyr", "rad/s"), "gyroscope", meta_path)
     acc_scale = _util.unit_factor(_util.ACC_UNITS, units.get("acc", "m/s^2"), "accelerometer", meta_path)
 
-    names, d = _util.read_numeric_csv(imu_path)
+    csv_notes: list[str] = []  # what the CSV reader had to say (a last line cut short)
+    names, d = _util.read_numeric_csv(imu_path, notes=csv_notes)
     _util.require_columns(imu_path, names, IMU_COLUMNS)
     imu = ImuStream(
         _col(names, d, "t") * t_scale,
@@ -298,7 +325,7 @@ def read_native(path) -> SensorLog:
     mag_path = folder / "mag.csv"
     mag_unit, mag_factor = _util.mag_unit(units.get("mag", "uT"), meta_path)
     if mag_path.exists():
-        names, d = _util.read_numeric_csv(mag_path)
+        names, d = _util.read_numeric_csv(mag_path, notes=csv_notes)
         _util.require_columns(mag_path, names, MAG_COLUMNS)
         mag = MagStream(
             _col(names, d, "t") * t_scale,
@@ -312,7 +339,7 @@ def read_native(path) -> SensorLog:
     gps = None
     gps_path = folder / "gps.csv"
     if gps_path.exists():
-        names, d = _util.read_numeric_csv(gps_path)
+        names, d = _util.read_numeric_csv(gps_path, notes=csv_notes)
         _util.require_columns(gps_path, names, GPS_COLUMNS)
         if _util.all_or_none(gps_path, names, VEL_COLUMNS):
             v_n = np.column_stack([_col(names, d, c) for c in VEL_COLUMNS])
@@ -332,7 +359,7 @@ def read_native(path) -> SensorLog:
     reference = None
     ref_path = folder / "reference.csv"
     if ref_path.exists():
-        reference = _read_reference(ref_path, t_scale)
+        reference = _read_reference(ref_path, t_scale, csv_notes)
 
     meta = dict(meta)
     meta.setdefault("source", "native")
@@ -345,6 +372,8 @@ def read_native(path) -> SensorLog:
     meta.setdefault("position_known", bool(has_pos))
     if mag is None:
         _util.add_note(meta, "no mag.csv: no magnetometer stream")
+    for n in csv_notes:
+        _util.add_note(meta, n)
     log = SensorLog(imu=imu, mag=mag, gps=gps, reference=reference, meta=meta)
     return sanitize_files(log, folder)
 
@@ -368,8 +397,8 @@ def sanitize_files(log: SensorLog, folder: Path) -> SensorLog:
         raise
 
 
-def _read_reference(ref_path: Path, t_scale: float) -> ReferenceStream:
-    names, d = _util.read_numeric_csv(ref_path)
+def _read_reference(ref_path: Path, t_scale: float, notes: list | None = None) -> ReferenceStream:
+    names, d = _util.read_numeric_csv(ref_path, notes=notes)
     _util.require_columns(ref_path, names, ("t",))
     has_q = _util.all_or_none(ref_path, names, REF_Q_COLUMNS)
     has_e = _util.all_or_none(ref_path, names, REF_EULER_COLUMNS)

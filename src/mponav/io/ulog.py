@@ -14,6 +14,9 @@ PX4 topics are already in the body FRD frame.  Timestamps are µs since boot →
 
 from __future__ import annotations
 
+import contextlib
+import io
+import re
 from pathlib import Path
 
 import numpy as np
@@ -106,10 +109,16 @@ def log_from_topics(topics: dict, path=None, *, gps_rate_hz: float | None = 1.0,
             meta["mag_topic"] = "sensor_combined"
     else:
         sg, sa = topics.get("sensor_gyro"), topics.get("sensor_accel")
+        if sg is not None and _vec(sg, "", ("x", "y", "z")) is None:
+            sg = None
+        if sa is not None and _vec(sa, "", ("x", "y", "z")) is None:
+            sa = None
         if sg is None or sa is None:
+            bad = (info or {}).get("malformed_topics") or {}
+            why = "".join(f"; {k} is unusable: {v}" for k, v in bad.items())
             raise LogFormatError(
                 path, "no IMU topic: needs sensor_combined, or sensor_gyro and sensor_accel "
-                f"(found: {', '.join(sorted(topics)) or 'no data'})"
+                f"(found: {', '.join(sorted(topics)) or 'no data'}){why}"
             )
         tg, gyr = _ordered(_time_s(sg), _vec(sg, "", ("x", "y", "z")), repairs=repairs, name="imu")
         ta, acc = _ordered(_time_s(sa), _vec(sa, "", ("x", "y", "z")), repairs=repairs, name="accel")
@@ -133,15 +142,31 @@ def log_from_topics(topics: dict, path=None, *, gps_rate_hz: float | None = 1.0,
     va = topics.get("vehicle_attitude")
     if va is not None and _vec(va, "q", ("[0]", "[1]", "[2]", "[3]")) is not None:
         tq, q = _ordered(_time_s(va), _vec(va, "q", ("[0]", "[1]", "[2]", "[3]")), repairs=repairs, name="reference")
-        ref = ReferenceStream(tq, q_normalize(q))  # float32 in the log: unit only to ~1e-7
+        # float32 in the log: unit only to ~1e-7; a zero or non-finite quaternion (a corrupted
+        # record) has no direction: NaN, skipped in scoring like a lost reference sample
+        with np.errstate(over="ignore", invalid="ignore"):
+            norm = np.linalg.norm(np.asarray(q, dtype=float), axis=1)
+        bad = ~(np.isfinite(norm) & (norm > 0.0))
+        q = np.asarray(q, dtype=float).copy()
+        q[bad] = np.nan
+        q[~bad] = q_normalize(q[~bad])
+        if bad.any():
+            _util.add_note(meta, f"vehicle_attitude: {int(bad.sum())} quaternion(s) of zero or non-finite "
+                           "length treated as missing")
+        ref = ReferenceStream(tq, q)
         meta["reference_kind"] = "PX4 onboard estimate (vehicle_attitude), not ground truth"
-        meta["heading_reference"] = "true" if gps is not None else "magnetic (no GPS: declination unknown to PX4)"
+        meta["heading_reference"] = "true" if gps is not None else "magnetic"
+        if gps is None:
+            meta["heading_reference_why"] = "no GPS: the declination was unknown to PX4"
     meta["position_known"] = gps is not None
     if not meta["position_known"]:
         _util.add_note(meta, "no GPS topic: position unknown")
     if repairs:
         meta["timestamp_repairs"] = repairs
     if info:
+        info = dict(info)
+        for n in info.pop("notes", None) or []:
+            _util.add_note(meta, n)
         meta.update(info)
     log = SensorLog(imu=imu, mag=mag, gps=gps, reference=ref, meta=meta)
     return sanitize(log, path)
@@ -154,9 +179,9 @@ def _gps(topics, meta, repairs, gps_rate_hz):
         return None
     g = topics[name]
     n = len(g["timestamp"])
-    if "latitude_deg" in g:
+    if "latitude_deg" in g and "longitude_deg" in g:
         lat, lon = np.asarray(g["latitude_deg"], float), np.asarray(g["longitude_deg"], float)
-    elif "lat" in g:
+    elif "lat" in g and "lon" in g:
         lat, lon = np.asarray(g["lat"], float) * 1e-7, np.asarray(g["lon"], float) * 1e-7
     else:
         return None
@@ -196,15 +221,25 @@ def read_ulog(path, *, gps_rate_hz: float | None = 1.0) -> SensorLog:
         raise LogFormatError(path, "file not found")
     if not looks_ulog(path):
         raise LogFormatError(path, "not a ULog file (the file does not start with the ULog magic bytes)")
+    printed = io.StringIO()  # pyulog prints its warnings to stdout: they become notes
     try:
         from pyulog import ULog
 
-        u = ULog(str(path), _TOPICS)
+        with contextlib.redirect_stdout(printed):
+            u = ULog(str(path), _TOPICS)
     except Exception as e:
-        raise LogFormatError(path, f"cannot parse ULog ({type(e).__name__}: {e})") from None
-    topics = {}
+        raise LogFormatError(path, f"cannot parse ULog ({type(e).__name__}: {' '.join(str(e).split())[:200]})") from None
+    topics, malformed = {}, {}
+    notes = _pyulog_notes(printed.getvalue())
     for d in sorted(u.data_list, key=lambda d: d.multi_id):
-        topics.setdefault(d.name, d.data)  # the first instance of each topic
+        if d.name in topics:
+            continue  # the first instance of each topic
+        why = _malformed(d.data)
+        if why:
+            notes.append(f"topic {d.name} not used: {why} (corrupted format definitions?)")
+            malformed[d.name] = why
+            continue
+        topics[d.name] = d.data
     info = {
         "path": str(path),
         "name": path.stem,
@@ -213,4 +248,62 @@ def read_ulog(path, *, gps_rate_hz: float | None = 1.0) -> SensorLog:
     }
     if u.file_corruption:
         info["file_corruption"] = True
+        notes.append("the file is corrupted: pyulog skipped the damaged parts (to the next sync "
+                     "marker), so samples may be missing")
+    end = _end_inside_message(path)
+    if end is not None:
+        notes.append(f"the file ends inside a message (byte {end[0]} of a {end[1]}-byte message "
+                     "that would end past the end of the file): it is cut short (logging stopped "
+                     "abruptly, or an incomplete copy); the data up to there are used")
+    if notes:
+        info["notes"] = notes
+    if malformed:
+        info["malformed_topics"] = malformed
     return log_from_topics(topics, path, gps_rate_hz=gps_rate_hz, info=info)
+
+
+def _malformed(data: dict) -> str | None:
+    """Why a topic's field arrays cannot be used (no ``timestamp``, fields of unequal length), or None."""
+    if not isinstance(data, dict) or "timestamp" not in data:
+        return "it has no timestamp field"
+    lengths = {len(np.asarray(v).reshape(-1)) for v in data.values()}
+    if len(lengths) > 1:
+        return "its fields have different lengths"
+    return None
+
+
+#: ULog message types (the one-letter codes of the file format's message headers).
+_MESSAGE_TYPES = frozenset(b"BFIMPQALRDCSO")
+
+
+def _end_inside_message(path: Path):
+    """``(offset, size)`` of a last message that runs past the end of the file, or None when
+    the messages end exactly at the end (or the walk meets an unknown message: corrupted,
+    which pyulog reports itself).  Walks the 3-byte message headers after the 16-byte file
+    header."""
+    data = path.read_bytes()
+    pos, n = 16, len(data)
+    while pos + 3 <= n:
+        size = data[pos] | (data[pos + 1] << 8)
+        if data[pos + 2] not in _MESSAGE_TYPES:
+            return None
+        end = pos + 3 + size
+        if end > n:
+            return (pos, size + 3)
+        pos = end
+    return (pos, 3) if pos < n else None
+
+
+def _pyulog_notes(text: str) -> list[str]:
+    """pyulog's printed lines as notes, each kind once with a count (its messages carry
+    offsets and ids, e.g. "no subscription found for message id 85")."""
+    kinds: dict[str, list[str]] = {}
+    for line in text.splitlines():
+        line = " ".join(line.split())
+        if line:
+            kinds.setdefault(re.sub(r"\d+", "N", line), []).append(line)
+    out = []
+    for lines in kinds.values():
+        more = f" ({len(lines) - 1} more like it)" if len(lines) > 1 else ""
+        out.append(f"pyulog: {lines[0][:200]}{more}")
+    return out

@@ -46,7 +46,8 @@ def looks_xio_csv(path) -> bool:
 def read_xio_csv(path, *, mag_dedupe: bool = True) -> SensorLog:
     """Read an x-io CSV log into a sanitized :class:`SensorLog` (FRD, SI)."""
     path = Path(path)
-    names, d = _util.read_numeric_csv(path)
+    csv_notes: list[str] = []
+    names, d = _util.read_numeric_csv(path, notes=csv_notes)
     t_col = [i for i, n in enumerate(names) if _TIME.match(n)]
     if not t_col:
         raise LogFormatError(path, f"missing column 'Time (s)' (found: {', '.join(names)})"
@@ -88,6 +89,8 @@ def read_xio_csv(path, *, mag_dedupe: bool = True) -> SensorLog:
         "sensor": "x-io Technologies IMU",
         "position_known": False,
     }
+    for n in csv_notes:
+        _util.add_note(meta, n)
     mag = None
     if "Magnetometer" in groups:
         m, mu = vec("Magnetometer")
