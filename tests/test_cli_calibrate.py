@@ -32,6 +32,7 @@ def car_dir(tmp_path_factory):
     log = simulate("car", seed=0, duration_s=300.0)
     write_native(log, root / "car")
     write_native(log.slice_time(0.0, 100.0), root / "car100")  # covers < 180° of headings
+    write_native(log.slice_time(0.0, 35.0), root / "car35")  # one heading (before any turn)
     return root, log
 
 
@@ -75,7 +76,8 @@ def test_vector_methods_write_files_with_quality(car_dir, capsys, tmp_path):
 def test_refusals_exit_2_with_the_reason_and_write_nothing(car_dir, capsys, tmp_path):
     root, _ = car_dir
     f = tmp_path / "never.json"
-    rc, _, err = _run(capsys, "calibrate", root / "car100", "--method", "harmonic", "--out", f)
+    # (the first 100 s now fit: their turns are used; 35 s of one heading cannot)
+    rc, _, err = _run(capsys, "calibrate", root / "car35", "--method", "harmonic", "--out", f)
     assert rc == 2 and "calibration refused" in err and "cover" in err
     assert not f.exists()
     # a full ellipsoid fit of planar data is refused, not invented
@@ -220,3 +222,95 @@ def test_broad_attached_magnet_trials(capsys, tmp_path):
     rc, _, err = _run(capsys, "calibrate", t32, "--method", "harmonic", "--reference", "reference",
                       "--out", tmp_path / "h.json")
     assert rc == 2 and "residual RMS" in err and not (tmp_path / "h.json").exists()
+
+
+# ------------------------------------------ city drives: turns used, 3-term fallback (issue 13)
+
+
+@pytest.fixture(scope="module")
+def drives(tmp_path_factory):
+    """Simulated car drives (hard and soft iron) as native log folders."""
+    from test_mag_calibration import (CAR_ONE_DIRECTION, CAR_THREE_LEGS, CAR_TWO_DIRECTIONS,
+                                      sim_drive)
+
+    from mponav.io import write_native
+
+    root = tmp_path_factory.mktemp("drives")
+    logs = {"three": sim_drive(CAR_THREE_LEGS), "two": sim_drive(CAR_TWO_DIRECTIONS),
+            "one": sim_drive(CAR_ONE_DIRECTION)}
+    for name, log in logs.items():
+        write_native(log, root / name)
+    return root, logs
+
+
+def test_city_drive_with_a_loop_calibrates_and_halves_the_heading_error(drives, capsys, tmp_path):
+    from test_mag_calibration import true_heading_error
+
+    from mponav.calibration.apply import measured_headings
+    from mponav.sim import simulate
+
+    root, logs = drives
+    f = tmp_path / "city.json"
+    rc, out, err = _run(capsys, "calibrate", root / "three", "--method", "harmonic",
+                        "--reference", "gps-course", "--out", f)
+    assert rc == 0, err
+    cal = load_calibration(f)
+    assert cal.n_terms == 5 and "3-term" not in out
+    doc = json.loads(f.read_text())
+    assert doc["fit"]["turns"] == "used" and doc["fit"]["gps_time_offset_s"] == 0.0
+    assert doc["fit"]["declination_rad"] == pytest.approx(logs["three"].meta["declination_rad"],
+                                                          abs=1e-9)
+    # heading error against the simulator's true heading on samples the fit never saw:
+    # another drive of the same car (same iron); and this drive's samples below the speed
+    # threshold (parked and pulling away, not used for the fit)
+    other = simulate("car", seed=1)
+    psi, _ = measured_headings(other)
+    before, after = (np.mean(true_heading_error(other, x)) for x in (psi, cal.apply(psi)))
+    assert after * 2 <= before, (math.degrees(before), math.degrees(after))
+    assert math.degrees(after) < 1.5  # measured 9.5° → 0.7°
+    log = logs["three"]
+    psi, _ = measured_headings(log)
+    speed = np.interp(log.mag.t, log.gps.t, np.hypot(log.gps.v_n[:, 0], log.gps.v_n[:, 1]))
+    slow = speed < 3.0
+    before, after = (np.mean(true_heading_error(log, x)[slow]) for x in (psi, cal.apply(psi)))
+    assert np.count_nonzero(slow) > 500 and after * 2 <= before
+
+
+def test_two_directions_fall_back_to_three_terms_one_direction_refused(drives, capsys, tmp_path):
+    root, _ = drives
+    f = tmp_path / "two.json"
+    rc, out, err = _run(capsys, "calibrate", root / "two", "--method", "harmonic", "--out", f)
+    assert rc == 0, err
+    assert "note: 3-term harmonic fit (A, B, C; D = E = 0)" in out
+    assert "A + B sin ψ + C cos ψ (3 terms)" in out
+    cal = load_calibration(f)
+    assert cal.n_terms == 3 and cal.D == 0.0 and cal.E == 0.0 and "3-term" in cal.notes[0]
+    doc = json.loads(f.read_text())
+    assert doc["quality"]["n_terms"] == 3 and doc["fit"]["n_terms"] == 3
+    g = tmp_path / "one.json"
+    rc, out, err = _run(capsys, "calibrate", root / "one", "--method", "harmonic", "--out", g)
+    assert rc == 2 and not g.exists()
+    line = [ln for ln in err.splitlines() if "calibration refused" in ln]
+    assert len(line) == 1 and "not even the 3-term fallback is determined" in line[0]
+    # the GPS clock option belongs to the GPS-course harmonic fit only
+    rc, _, err = _run(capsys, "calibrate", root / "two", "--method", "ellipsoid",
+                      "--gps-time-offset", "1", "--out", g)
+    assert rc == 2 and "--gps-time-offset" in err
+    rc, _, err = _run(capsys, "calibrate", root / "two", "--method", "harmonic",
+                      "--gps-time-offset", "soon", "--out", g)
+    assert rc == 2 and not g.exists()
+
+
+@pytest.mark.realdata
+def test_neu_car_circles_harmonic_refused_with_the_reason_ellipsoid_fits(capsys, tmp_path):
+    from test_mag_calibration import neu_path
+
+    path = neu_path()
+    f = tmp_path / "neu.json"
+    rc, out, err = _run(capsys, "calibrate", path, "--method", "harmonic", "--out", f)
+    assert "GPS times shifted by +4.9" in err  # its GPS stamps run ahead of the IMU's
+    assert rc == 2 and not f.exists()
+    assert "measured heading does not go round" in err and "--method ellipsoid" in err
+    rc, out, err = _run(capsys, "calibrate", path, "--method", "ellipsoid", "--mode", "planar",
+                        "--out", f)
+    assert rc == 0 and load_calibration(f).quality.planar

@@ -615,3 +615,327 @@ def test_calfile_refuses_wrong_files(tmp_path):
 def test_apply_to_mag_refuses_heading_calibration():
     with pytest.raises(ConfigError, match="headings"):
         apply_to_mag(PAPER_EQ56, np.ones((2, 3)))
+
+
+# ------------------------------------------- 3-term fallback, turns, reversing, GPS clock
+
+
+def test_three_term_fallback_when_2psi_terms_are_not_determined():
+    x3 = np.array([0.05, -0.12, 0.08, 0.0, 0.0])
+    arc = np.linspace(0.2, 0.2 + np.radians(90), 300)  # a quarter of the circle
+    pm, pr = _pairs(x3, arc)
+    with pytest.raises(CalibrationError, match="cover 90.0°"):
+        HarmonicCalibration.fit(pm, pr)  # the 5-term default refuses, as before
+    cal = HarmonicCalibration.fit(pm, pr, terms="auto")
+    assert cal.n_terms == 3 and cal.D == 0.0 and cal.E == 0.0
+    np.testing.assert_allclose(cal.coefficients, x3, atol=1e-10)
+    assert len(cal.notes) == 1 and "3-term" in cal.notes[0] and "2ψ terms are not" in cal.notes[0]
+    assert "extrapolation" in cal.notes[0]
+    assert HarmonicCalibration.fit(pm, pr, terms=3).n_terms == 3
+    # straight legs 90° apart, a little heading noise: sin 2ψ ≈ 0 on both, still A, B, C
+    rng = np.random.default_rng(30)
+    legs = np.concatenate([rng.normal(0.3, 0.02, 300), rng.normal(0.3 + np.pi / 2, 0.02, 300),
+                           np.linspace(0.3, 0.3 + np.pi / 2, 40)])  # and the turn between
+    cal = HarmonicCalibration.fit(*_pairs(x3, legs), terms="auto")
+    assert cal.n_terms == 3
+    np.testing.assert_allclose(cal.coefficients, x3, atol=1e-9)
+    # full coverage: "auto" is the ordinary 5-term fit
+    full = HarmonicCalibration.fit(*_pairs(X_TRUE, np.linspace(-3, 3, 200)), terms="auto")
+    assert full.n_terms == 5 and full.notes == ()
+    np.testing.assert_allclose(full.coefficients, X_TRUE, atol=1e-10)
+
+
+def test_three_term_fallback_refused_for_one_heading():
+    one = np.random.default_rng(31).normal(0.7, 0.03, 400)
+    with pytest.raises(CalibrationError, match="not even the 3-term") as exc:
+        HarmonicCalibration.fit(*_pairs(X_TRUE, one), terms="auto")
+    assert "\n" not in str(exc.value)
+    with pytest.raises(CalibrationError, match="at least 10"):  # no fallback for too few
+        HarmonicCalibration.fit(*_pairs(X_TRUE, np.linspace(0, 1, 5)), terms="auto")
+    with pytest.raises(ValueError, match="terms"):
+        HarmonicCalibration.fit(*_pairs(X_TRUE, np.linspace(0, 6, 50)), terms=4)
+    with pytest.raises(ValueError, match="D = E = 0"):
+        HarmonicCalibration(0.1, 0.2, 0.3, 0.01, 0.0, n_terms=3)
+
+
+def test_calfile_round_trips_a_three_term_fit(tmp_path):
+    pm, pr = _pairs([0.05, -0.12, 0.08, 0, 0], np.linspace(0.2, 1.8, 200))
+    cal = HarmonicCalibration.fit(pm, pr, terms="auto")
+    assert cal.n_terms == 3
+    path = tmp_path / "h3.json"
+    save_calibration(path, cal)
+    doc = json.loads(path.read_text())
+    assert doc["quality"]["n_terms"] == 3 and doc["coefficients"]["D"] == 0.0
+    assert doc["quality"]["notes"] == list(cal.notes)
+    back = load_calibration(path)
+    assert back == cal  # every field, the term count and the notes included
+    np.testing.assert_array_equal(back.apply(pm), cal.apply(pm))
+    # a file from before the fallback (no n_terms): a 5-term fit
+    quality = {k: v for k, v in doc["quality"].items() if k not in ("n_terms", "notes")}
+    old = {**doc, "quality": quality}
+    assert load_calibration(_write(tmp_path / "old.json", old)).n_terms == 5
+    bad_d = {**doc, "coefficients": {**doc["coefficients"], "D": 0.01}}
+    with pytest.raises(CalibrationFileError, match="D = E = 0"):
+        load_calibration(_write(tmp_path / "bad_d.json", bad_d))
+    bad_n = {**doc, "quality": {**doc["quality"], "n_terms": 4}}
+    with pytest.raises(CalibrationFileError, match="n_terms"):
+        load_calibration(_write(tmp_path / "bad_n.json", bad_n))
+
+
+def test_reference_pairs_follow_the_gyro_between_fixes():
+    # a turn whose rate changes between 1 Hz fixes: ψ = 0.02 t² (course = heading)
+    t_gps = np.arange(0.0, 41.0)
+    psi = lambda t: 0.02 * t**2  # noqa: E731
+    course = wrap_pi(psi(t_gps))
+    speed = np.full(t_gps.size, 10.0)
+    t_mag = np.arange(0.0, 40.0, 0.02)
+    t_g = np.arange(0.0, 40.0001, 0.01)
+    gyro = (t_g, psi(t_g) + 0.3 + 0.001 * t_g)  # any offset, a slow drift
+    lin = reference_pairs_from_gps(t_mag, np.zeros(t_mag.size), t_gps, course, speed)
+    gyr = reference_pairs_from_gps(t_mag, np.zeros(t_mag.size), t_gps, course, speed,
+                                   gyro_heading=gyro)
+    err_lin = np.max(np.abs(wrap_pi(lin.psi_ref - psi(lin.t))))
+    err_gyr = np.max(np.abs(wrap_pi(gyr.psi_ref - psi(gyr.t))))
+    assert err_lin > np.radians(0.2)  # chords of a parabola: ψ''/8 per s²
+    assert err_gyr < 1e-9
+    assert gyr.t.size == lin.t.size and gyr.n_not_heading == 0
+    # a fix marked not a heading (reversing) drops the two intervals it bounds
+    fix_ok = np.ones(t_gps.size, bool)
+    fix_ok[20] = False
+    sub = reference_pairs_from_gps(t_mag, np.zeros(t_mag.size), t_gps, course, speed,
+                                   fix_ok=fix_ok, gyro_heading=gyro)
+    assert not np.any((sub.t > 19.0) & (sub.t < 21.0)) and sub.n_not_heading == 100
+    # a course that turns where the gyro does not (a skid, 30° in one second) is left out
+    skid = course.copy()
+    skid[30:] = wrap_pi(skid[30:] + np.radians(30))
+    sk = reference_pairs_from_gps(t_mag, np.zeros(t_mag.size), t_gps, skid, speed,
+                                  gyro_heading=gyro)
+    assert not np.any((sk.t >= 29.0) & (sk.t < 30.0)) and sk.n_not_heading == 50
+
+
+# Simulated drives (a car, or a rover that reverses), with the simulator's sensor models.
+CAR_THREE_LEGS = [  # one 360° loop; straight legs heading 20°, 110° and 160°
+    (10.0, 0.0, 0.0), (8.0, 1.875, 0.0), (40.0, 0.0, 0.0), (8.0, 0.0, 11.25), (40.0, 0.0, 0.0),
+    (2.5, -2.0, 0.0), (36.0, 0.0, -10.0), (40.0, 0.0, 0.0), (5.0, 0.0, 10.0), (95.5, 0.0, 0.0),
+    (5.0, -2.0, 0.0), (10.0, 0.0, 0.0),
+]
+CAR_TWO_DIRECTIONS = [  # straight legs 20° and 110° (and back to 20°), 90° turns between
+    (10.0, 0.0, 0.0), (8.0, 1.875, 0.0), (60.0, 0.0, 0.0), (8.0, 0.0, 11.25), (60.0, 0.0, 0.0),
+    (8.0, 0.0, -11.25), (60.0, 0.0, 0.0), (8.0, -1.875, 0.0), (5.0, 0.0, 0.0),
+]
+CAR_ONE_DIRECTION = [(10.0, 0.0, 0.0), (8.0, 1.875, 0.0), (100.0, 0.0, 0.0), (8.0, -1.875, 0.0),
+                     (5.0, 0.0, 0.0)]
+
+
+def sim_drive(segments, *, vehicle="car", yaw0_deg=20.0, seed=0, gps_time_shift_s=0.0):
+    """A SensorLog of a car program ``(duration, accel, yaw rate °/s)`` or rover program
+    ``(duration, speed, yaw rate °/s)``: 100 Hz IMU, 50 Hz magnetometer with the default
+    hard and soft iron, 1 Hz GPS (stamped ``gps_time_shift_s`` off), true reference."""
+    import datetime as dt
+    import math
+
+    from mponav.log import ImuStream, MagStream, ReferenceStream, SensorLog
+    from mponav.sim import (GpsErrorModel, ImuErrorModel, MagErrorModel, MotionProgram,
+                            Segment, corrupt_imu, earth_field, generate_trajectory, gps_fixes,
+                            ideal_imu, magnetometer)
+    from mponav.sim.trajectory import RoverSegment
+
+    if vehicle == "car":
+        segs = tuple(Segment(d, accel_mps2=a, yaw_rate_dps=r) for d, a, r in segments)
+        prog = MotionProgram("car", segs, initial_yaw_deg=yaw0_deg, camber_roll_deg=0.8)
+    else:
+        segs = tuple(RoverSegment(d, speed_mps=v, yaw_rate_dps=r) for d, v, r in segments)
+        prog = MotionProgram("rover", segs, initial_yaw_deg=yaw0_deg, ramp_velocity_s=3.0)
+    lat0, lon0, alt0, date = math.radians(35.7), math.radians(51.4), 1200.0, dt.date(2025, 6, 1)
+    tr = generate_trajectory(prog, lat0=lat0, lon0=lon0, alt0=alt0, rate_hz=100.0,
+                             duration_s=prog.duration_s)
+    r_imu, r_mag, r_gps = np.random.default_rng(seed).spawn(3)
+    gyr0, acc0 = ideal_imu(tr)
+    n = len(gyr0)
+    t = tr.t[:n]
+    gyr, acc, _ = corrupt_imu(gyr0, acc0, 100.0, ImuErrorModel(), r_imu)
+    field = earth_field(lat0, lon0, alt0, date)
+    im, ig = np.arange(0, n, 2), np.arange(0, n, 100)
+    mag = magnetometer(tr.q_wxyz[im], field.field_n_uT, MagErrorModel(), r_mag)
+    gps = gps_fixes(t[ig] - gps_time_shift_s, tr.lat[ig], tr.lon[ig], tr.alt[ig], tr.v_n[ig],
+                    GpsErrorModel(), r_gps)
+    ref = ReferenceStream(t, tr.q_wxyz[:n], tr.lat[:n], tr.lon[:n], tr.alt[:n], tr.v_n[:n])
+    meta = {"source": "test", "name": "sim-drive", "vehicle": vehicle, "date": date.isoformat(),
+            "declination_rad": field.declination_rad}
+    return SensorLog(imu=ImuStream(t, gyr, acc), mag=MagStream(t[im], mag, "uT"), gps=gps,
+                     reference=ref, meta=meta)
+
+
+def true_heading_error(log, psi_magnetic):
+    """|ψ + declination − true yaw| (rad) at the magnetometer times (test side: truth)."""
+    yaw = np.interp(log.mag.t, log.reference.t, np.unwrap(log.reference.euler()[:, 2]))
+    return np.abs(wrap_pi(psi_magnetic + log.meta["declination_rad"] - yaw))
+
+
+def test_gps_course_pairs_use_turns_and_fit_the_city_drive():
+    from mponav.calibration.apply import (DEFAULT_MAX_COURSE_RATE, gps_course_pairs,
+                                          measured_headings)
+    from mponav.sim import simulate
+
+    log = sim_drive(CAR_THREE_LEGS)
+    decl = log.meta["declination_rad"]
+    straight = gps_course_pairs(log, max_course_rate=DEFAULT_MAX_COURSE_RATE)
+    assert np.degrees(heading_coverage(straight.pairs.psi_meas)) < 150.0  # the issue's refusal
+    with pytest.raises(CalibrationError, match="cover"):
+        HarmonicCalibration.fit(straight.pairs.psi_meas, straight.pairs.psi_ref - decl)
+    res = gps_course_pairs(log, gps_time_offset_s="auto")
+    p = res.pairs
+    assert res.gps_time_offset_s == 0.0 and res.notes == []  # nothing to shift or drop
+    assert p.t.size > straight.pairs.t.size + 2000
+    assert np.degrees(heading_coverage(p.psi_meas)) > 350.0
+    cal = HarmonicCalibration.fit(p.psi_meas, wrap_pi(p.psi_ref - decl), terms="auto")
+    assert cal.n_terms == 5 and np.degrees(cal.rms_residual) < 1.5
+    # held out: another drive of the same car (same iron, other trajectory and noise)
+    other = simulate("car", seed=1)
+    psi, _ = measured_headings(other)
+    before = np.mean(true_heading_error(other, psi))
+    after = np.mean(true_heading_error(other, cal.apply(psi)))
+    assert before > np.radians(8.0)
+    assert after < before / 5, (np.degrees(before), np.degrees(after))  # 9.5° → 0.7°
+
+
+def test_gps_clock_offset_estimated_from_the_turns():
+    from mponav.calibration.apply import estimate_gps_time_offset, gps_course_pairs
+
+    # GPS stamped 1.5 s early: the course runs 1.5 s ahead of the gyro heading
+    log = sim_drive(CAR_THREE_LEGS, gps_time_shift_s=1.5)
+    est = estimate_gps_time_offset(log)
+    assert est.determined and est.offset_s == pytest.approx(1.5, abs=0.1)
+    assert est.rms_rad < est.rms_zero_rad / 2
+    as_stamped = gps_course_pairs(log)  # not shifted: a note says so
+    assert any("runs +1.5" in n and "clocks disagree" in n for n in as_stamped.notes)
+    auto = gps_course_pairs(log, gps_time_offset_s="auto")
+    assert auto.gps_time_offset_s == pytest.approx(1.5, abs=0.1)
+    assert any(n.startswith("GPS times shifted by +1.5") for n in auto.notes)
+    decl = log.meta["declination_rad"]
+    rms = {}
+    for name, r in (("stamped", as_stamped), ("auto", auto)):
+        c = HarmonicCalibration.fit(r.pairs.psi_meas, wrap_pi(r.pairs.psi_ref - decl))
+        rms[name] = np.degrees(c.rms_residual)
+    assert rms["auto"] < 1.5 < rms["stamped"], rms
+    # straight driving does not determine an offset: nothing is shifted
+    straight = sim_drive(CAR_ONE_DIRECTION)
+    assert not estimate_gps_time_offset(straight).determined
+    assert gps_course_pairs(straight, gps_time_offset_s="auto").gps_time_offset_s == 0.0
+
+
+def test_reversing_runs_are_not_used_as_headings():
+    from mponav.calibration.apply import gps_course_pairs, reversing_fixes
+
+    # rover: forward 4 m/s through a 90° turn, stop, back 4 m/s through a 90° turn, stop,
+    # forward again
+    prog = [(5.0, 0.0, 0.0), (10.0, 4.0, 0.0), (10.0, 4.0, 9.0), (10.0, 4.0, 0.0),
+            (6.0, 0.0, 0.0), (10.0, -4.0, 0.0), (10.0, -4.0, -9.0), (10.0, -4.0, 0.0),
+            (6.0, 0.0, 0.0), (20.0, 4.0, 6.0), (6.0, 0.0, 0.0)]
+    log = sim_drive(prog, vehicle="rover", yaw0_deg=40.0)
+    v = log.gps.v_n
+    rev, spans = reversing_fixes(log, log.gps.t, v, min_speed=2.0)
+    v_true = np.array([np.interp(log.gps.t, log.reference.t, log.reference.v_n[:, i])
+                       for i in range(3)]).T
+    yaw = np.interp(log.gps.t, log.reference.t, np.unwrap(log.reference.euler()[:, 2]))
+    forward_speed = v_true[:, 0] * np.cos(yaw) + v_true[:, 1] * np.sin(yaw)  # test side
+    moving = np.hypot(v[:, 0], v[:, 1]) >= 2.0
+    assert len(spans) == 1
+    np.testing.assert_array_equal(rev[moving], forward_speed[moving] < 0)
+    res = gps_course_pairs(log, min_speed=2.0)
+    assert any("drove backwards" in n and "heading + 180°" in n for n in res.notes)
+    p = res.pairs
+    assert p.t.size > 1000 and not np.any((p.t > spans[0][0]) & (p.t < spans[0][1]))
+    # the pairs kept are forward driving: the course is the heading there
+    yaw_m = np.interp(p.t, log.reference.t, np.unwrap(log.reference.euler()[:, 2]))
+    assert np.max(np.abs(wrap_pi(p.psi_ref - yaw_m))) < np.radians(5.0)
+
+
+# ------------------------------------------------------ real car: NEU circles (laps)
+
+
+def neu_path():
+    """The NEU car-circles CSV, or a skip that says why it is absent."""
+    from mponav.errors import LogFormatError
+    from mponav.io.datadir import data_dir
+
+    try:
+        path = data_dir() / "neu-car-circles" / "data_going_in_circles.csv"
+    except LogFormatError as e:
+        pytest.skip(f"real data absent: {e}")
+    if not path.is_file():
+        pytest.skip(f"real data absent: {path} not found")
+    return path
+
+
+def _neu_log():
+    from mponav.io import read_log
+
+    return read_log(neu_path())
+
+
+@pytest.mark.realdata
+def test_neu_car_circles_harmonic_and_planar_ellipsoid_on_a_held_out_lap():
+    """Fit on the drive up to the last full lap, test on that lap (heading error against
+    GPS course, declination from the model).  Measured (min speed 3 m/s, GPS shifted +4.9 s
+    onto the IMU clock): raw 70.1°; harmonic (3-term fallback: the raw heading covers only
+    ~75°, the hard iron exceeds the horizontal field) 32.0° with a fit residual of 37°;
+    planar ellipsoid 11.0°."""
+    from mponav.calibration.apply import gps_course_pairs, gyro_heading, tilt_from_imu
+    from mponav.estimators.common import resolve_declination
+
+    log = _neu_log()
+    decl, _ = resolve_declination(log)
+    res = gps_course_pairs(log, min_speed=3.0, gps_time_offset_s="auto")
+    # the file's GPS stamps run ~4.9 s ahead of its IMU stamps (course against gyro)
+    assert res.gps_time_offset_s == pytest.approx(4.9, abs=0.3)
+    p = res.pairs
+    t, pm, pr = p.t, p.psi_meas, wrap_pi(p.psi_ref - decl)
+    th, g = gyro_heading(log, tilt_from_imu(log, log.imu.t))
+    g_pairs = np.interp(t, th, g)
+    test = np.abs(g_pairs - g_pairs[-1]) < 2 * np.pi  # the last full lap
+    fit = ~test
+    assert np.degrees(heading_coverage(pr[test])) > 350 and np.count_nonzero(fit) > 500
+    raw = np.mean(np.abs(wrap_pi(pm[test] - pr[test])))
+    harmonic = HarmonicCalibration.fit(pm[fit], pr[fit], terms="auto")
+    assert harmonic.n_terms == 3  # measured headings do not go round: no 2ψ terms
+    assert np.degrees(harmonic.coverage_rad) < 90 and np.degrees(harmonic.rms_residual) > 10
+    h_err = np.mean(np.abs(wrap_pi(harmonic.apply(pm[test]) - pr[test])))
+    up = up_from_accelerometer(log.imu.acc_b, log.imu.gyr_b)
+    ell = fit_ellipsoid(log.mag.mag_b[np.isin(log.mag.t, t[fit])], mode="planar", up_b=up)
+    psi_e = magnetic_heading(ell.apply(log.mag.mag_b), res.tilt.roll, res.tilt.pitch)
+    e_err = np.mean(np.abs(wrap_pi(psi_e[np.isin(log.mag.t, t[test])] - pr[test])))
+    figures = {k: round(float(np.degrees(v)), 1) for k, v in
+               (("raw", raw), ("harmonic", h_err), ("ellipsoid", e_err))}
+    assert figures["raw"] > 40, figures
+    assert e_err * 2 <= raw, figures
+    assert h_err * 2 <= raw, figures
+
+
+@pytest.mark.parametrize("causal", [False, True])
+def test_tilt_with_the_gps_acceleration_removed_in_a_steady_turn(causal):
+    from mponav.calibration.apply import tilt_from_imu
+    from mponav.log import GpsStream, ImuStream, SensorLog
+
+    g, w, v, fs = 9.80665, np.radians(10.0), 15.0, 100.0  # 2.6 m/s² to the right
+    t = np.arange(8000) / fs
+    f_b = np.tile([0.0, w * v, -g], (t.size, 1))
+    gyr = np.zeros((t.size, 3))
+    gyr[:, 2] = w
+    tg = np.arange(0.0, t[-1] + 1e-9, 1.0)
+    v_n = v * np.column_stack([np.cos(w * tg), np.sin(w * tg), 0 * tg])
+    z = np.zeros(tg.size)
+    log = SensorLog(ImuStream(t, gyr, f_b), gps=GpsStream(tg, z, z, z, v_n))
+    t_eval = t[(t > 25.0) & (t < 55.0)]
+    tilt = tilt_from_imu(log, t_eval, causal=causal, compensation="gps-acceleration")
+    assert tilt.gps_compensated
+    # differences of a velocity turning 10° per fix: the 2 s chord (sinc 10°) and the linear
+    # interpolation between fixes (cos 5°) shorten the centripetal term by up to 0.9 %
+    # (0.13°); causal: the held backward difference lags by 0.5-1.5 s, turning it 5-15°,
+    # which leaks part of it along the track (pitch 1.3°)
+    np.testing.assert_allclose(np.degrees(tilt.roll), 0.0, atol=0.2)
+    np.testing.assert_allclose(np.degrees(tilt.pitch), 0.0, atol=2.0 if causal else 0.01)
+    raw = tilt_from_imu(log, t_eval, causal=causal, gps_compensation=False)
+    assert np.degrees(np.abs(raw.roll)).min() > 14.0
+    with pytest.raises(ValueError, match="compensation"):
+        tilt_from_imu(log, t_eval, compensation="magic")

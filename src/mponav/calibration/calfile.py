@@ -10,7 +10,9 @@ Layout (version 1)::
      "quality": {...},                 # the fit's quality figures
      "created_by": "mponav <version>"}
 
-coefficients: harmonic ``{"A", "B", "C", "D", "E"}`` (rad); ellipsoid ``{"offset": [3],
+coefficients: harmonic ``{"A", "B", "C", "D", "E"}`` (rad; its quality block holds
+``n_terms``, 5 or 3 for the fallback fit of A, B, C with D = E = 0, and the fit's ``notes``;
+files without them are 5-term fits); ellipsoid ``{"offset": [3],
 "W": [[3]x3], "field_strength", "plane_normal": [3] | null}``; hard-iron ``{"offset": [3],
 "radius", "plane_normal": [3] | null}``.  Offsets and field strengths are in ``units.mag``.
 Every problem on reading raises :class:`CalibrationFileError` naming the file.
@@ -79,6 +81,8 @@ def save_calibration(
         coefficients = {k: float(getattr(cal, k)) for k in "ABCDE"}
         quality = {k: _finite_or_none(getattr(cal, k)) for k in _HARMONIC_QUALITY}
         quality["n_samples"] = int(cal.n_samples)
+        quality["n_terms"] = int(cal.n_terms)
+        quality["notes"] = [str(n) for n in cal.notes]
         n = cal.n_samples
     else:
         coefficients = {"offset": cal.offset.tolist()}
@@ -190,12 +194,23 @@ def load_calibration(path, *, mag_unit: str = "uT") -> Calibration:
         for k in _HARMONIC_QUALITY:
             v = _get(quality, k, path, "quality.")
             q[k] = float("nan") if v is None else _number(v, path, f"quality.{k}")
+        n_terms = quality.get("n_terms", 5)  # files written before the 3-term fallback: 5
+        if isinstance(n_terms, bool) or n_terms not in (3, 5):
+            raise CalibrationFileError(path, f"quality.n_terms must be 3 or 5, got {n_terms!r}")
+        if n_terms == 3 and (x[3] != 0.0 or x[4] != 0.0):
+            raise CalibrationFileError(
+                path, "a 3-term harmonic calibration (quality.n_terms = 3) must have D = E = 0")
+        notes = quality.get("notes", [])
+        if not isinstance(notes, list) or not all(isinstance(n, str) for n in notes):
+            raise CalibrationFileError(path, "quality.notes must be a list of strings")
         return HarmonicCalibration(
             *x,
             rms_residual=q["rms_residual"],
             n_samples=int(q["n_samples"]),
             coverage_rad=q["coverage_rad"],
             condition=q["condition"],
+            n_terms=int(n_terms),
+            notes=tuple(notes),
         )
     offset = _vector(_get(coef, "offset", path, "coefficients."), (3,), path, "coefficients.offset")
     normal = _get(coef, "plane_normal", path, "coefficients.")

@@ -4,7 +4,8 @@
 
     mponav calibrate LOG --method {harmonic,ellipsoid,hard-iron} --out CAL.json
                          [--reference {gps-course,reference,known-headings}] [--headings FILE]
-                         [--min-speed 3] [--mode {auto,planar,full}]
+                         [--min-speed 3] [--gps-time-offset {auto,SECONDS}]
+                         [--mode {auto,planar,full}]
 
 ``ellipsoid``/``hard-iron`` fit the raw readings (attitude-independent, planar data handled
 as :func:`mponav.calibration.fit_ellipsoid` documents, in the plane perpendicular to the
@@ -15,6 +16,17 @@ swing headings (``--headings``: CSV ``t,heading_deg`` for true headings or
 ``t,magnetic_heading_deg`` for magnetic ones, s and degrees; every magnetometer sample
 within 0.5 s of a ``t`` pairs with that heading).  True bearings have the declination
 removed (the estimator adds it back), and the file records which one was used.
+
+With the GPS course the samples in turns are used too
+(:func:`mponav.calibration.apply.gps_course_pairs`): the tilt comes from the accelerometer
+with the vehicle acceleration from the GPS velocity removed, the course follows the gyro
+between fixes, and fixes whose course is not a heading (reversing, skids) are left out with
+a note.  ``--gps-time-offset`` (default ``auto``) shifts the GPS times onto the IMU clock:
+``auto`` estimates the offset from the turns (course change against gyro heading change)
+and applies it when it is determined and at least 0.25 s; a number (s) is applied as
+given.  When the headings do not determine the 2ψ terms (coverage or conditioning) but do
+determine A, B, C, the 3-term fit is written (D = E = 0, ``quality.n_terms = 3``) with a
+note; when even those are not determined the log is refused.
 
 The fit quality goes to stdout; a fit the data do not support is refused with the reason
 (exit status 2) and no file is written: the library's guards (too few samples, heading or
@@ -53,6 +65,18 @@ def _speed(text: str) -> float:
     return x
 
 
+def _time_offset(text: str):
+    if text.strip().lower() == "auto":
+        return "auto"
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not 'auto' or a number: {text!r}") from None
+    if not math.isfinite(x):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return x
+
+
 def add_arguments(p) -> None:
     from mponav.cli.main import _add_format
 
@@ -66,6 +90,9 @@ def add_arguments(p) -> None:
                         "t,heading_deg (true) or t,magnetic_heading_deg")
     p.add_argument("--min-speed", type=_speed, default=3.0, metavar="M/S",
                    help="harmonic with gps-course: smallest GPS speed used (default 3 m/s)")
+    p.add_argument("--gps-time-offset", type=_time_offset, default=None, metavar="auto|S",
+                   help="harmonic with gps-course: seconds added to the GPS times to put them "
+                        "on the IMU clock, or 'auto' (default: estimated from the turns)")
     p.add_argument("--mode", choices=("auto", "planar", "full"), default="auto",
                    help="ellipsoid/hard-iron: planar data handling (default auto)")
     p.add_argument("--out", "-o", required=True, metavar="CAL.json", help="calibration file to write")
@@ -103,10 +130,11 @@ def read_headings(path) -> tuple[np.ndarray, np.ndarray, bool]:
 
 
 def _fit_harmonic(args, log, ui):
-    from mponav.calibration import CalibrationError, HarmonicCalibration
-    from mponav.calibration.apply import harmonic_pairs_from_log
+    from mponav.calibration import CalibrationError, HarmonicCalibration, heading_coverage
+    from mponav.calibration.apply import gps_course_pairs, harmonic_pairs_from_log
     from mponav.errors import ConfigError
     from mponav.estimators.common import resolve_declination
+    from mponav.rotation import wrap_pi
 
     reference = args.reference or "gps-course"
     headings, magnetic = None, False
@@ -120,36 +148,66 @@ def _fit_harmonic(args, log, ui):
     decl, why = resolve_declination(log)
     if not (reference == "known-headings" and magnetic):
         ui.note(why)
-    t, pm, pr, tilt = harmonic_pairs_from_log(
-        log, reference, declination_rad=decl, headings=headings, headings_magnetic=magnetic,
-        min_speed=args.min_speed)
-    for n in tilt.notes:
+    pair_notes: list = []
+    offset = 0.0
+    if reference == "gps-course":
+        res = gps_course_pairs(log, min_speed=args.min_speed,
+                               gps_time_offset_s="auto" if args.gps_time_offset is None
+                               else args.gps_time_offset)
+        t, pm, pr, tilt = (res.pairs.t, res.pairs.psi_meas, wrap_pi(res.pairs.psi_ref - decl),
+                           res.tilt)
+        pair_notes, offset = res.notes, res.gps_time_offset_s
+    else:
+        if args.gps_time_offset is not None:
+            raise ConfigError("--gps-time-offset is only used with --reference gps-course")
+        t, pm, pr, tilt = harmonic_pairs_from_log(
+            log, reference, declination_rad=decl, headings=headings, headings_magnetic=magnetic,
+            min_speed=args.min_speed)
+    for n in (*tilt.notes, *pair_notes):
         ui.note(n)
-    cal = HarmonicCalibration.fit(pm, pr)
+    cal = HarmonicCalibration.fit(pm, pr, terms="auto")
     if math.degrees(cal.rms_residual) > MAX_HARMONIC_RESIDUAL_DEG:
+        why_not = ("the heading error is not a function of the heading here (magnetic "
+                   "disturbance, wrong reference, or large tilts)")
+        cov_ref = heading_coverage(pr)
+        if cov_ref >= 2 * cal.coverage_rad and cal.coverage_rad < math.pi:
+            why_not = (f"the reference headings cover {math.degrees(cov_ref):.0f}° but the "
+                       f"measured ones only {math.degrees(cal.coverage_rad):.0f}°: the measured "
+                       "heading does not go round with the vehicle (hard iron larger than the "
+                       "horizontal field?), so no function of it corrects it (try --method "
+                       "ellipsoid)")
         raise CalibrationError(
             f"the harmonic fit leaves a residual RMS of {math.degrees(cal.rms_residual):.1f}° "
-            f"(more than {MAX_HARMONIC_RESIDUAL_DEG:g}°): the heading error is not a function "
-            "of the heading here (magnetic disturbance, wrong reference, or large tilts)")
+            f"(more than {MAX_HARMONIC_RESIDUAL_DEG:g}°): {why_not}")
     span = (float(t.min()), float(t.max())) if t.size else (None, None)
     fit_info = {"reference": reference, "declination_rad": decl, "declination_source": why,
-                "pairs": int(t.size), "tilt": "accelerometer, low-passed, GPS-compensated"
+                "pairs": int(t.size), "n_terms": cal.n_terms,
+                "tilt": "accelerometer, low-passed, GPS-compensated"
                 if tilt.gps_compensated else "accelerometer, low-passed"}
     if reference == "gps-course":
         fit_info["min_speed_m_s"] = args.min_speed
+        fit_info["gps_time_offset_s"] = offset
+        fit_info["turns"] = "used"
     if reference == "known-headings":
         fit_info["headings_file"] = str(args.headings)
         fit_info["headings"] = "magnetic" if magnetic else "true"
-    coef = ", ".join(f"{k} = {math.degrees(v):+.3f}" for k, v in zip("ABCDE", cal.coefficients))
+    if pair_notes or cal.notes:
+        fit_info["notes"] = [*pair_notes, *cal.notes]
+    names = "ABCDE"[:cal.n_terms]
+    coef = ", ".join(f"{k} = {math.degrees(v):+.3f}" for k, v in zip(names, cal.coefficients))
     largest = math.degrees(np.max(np.abs(cal.correction(np.linspace(-np.pi, np.pi, 361)))))
+    model = ("A + B sin ψ + C cos ψ + D sin 2ψ + E cos 2ψ" if cal.n_terms == 5
+             else "A + B sin ψ + C cos ψ (3 terms)")
     lines = [
         f"harmonic calibration from {t.size} heading pairs ({reference}):",
-        f"  δψ = A + B sin ψ + C cos ψ + D sin 2ψ + E cos 2ψ, degrees: {coef}",
+        f"  δψ = {model}, degrees: {coef}",
         (f"  fit residual RMS {math.degrees(cal.rms_residual):.3f}°, heading coverage "
          f"{math.degrees(cal.coverage_rad):.1f}°, regressor condition {cal.condition:.2f}"),
         f"  largest correction {largest:.2f}°",
     ]
+    lines += [f"  note: {n}" for n in cal.notes]
     return cal, span, fit_info, lines
+
 
 
 def _fit_vector(args, log):
@@ -157,8 +215,9 @@ def _fit_vector(args, log):
     from mponav.calibration.ellipsoid import up_from_accelerometer
     from mponav.errors import ConfigError
 
-    if args.reference is not None or args.headings is not None:
-        raise ConfigError(f"--reference/--headings apply to --method harmonic, not {args.method}")
+    if args.reference is not None or args.headings is not None or args.gps_time_offset is not None:
+        raise ConfigError(f"--reference/--headings/--gps-time-offset apply to --method harmonic, "
+                          f"not {args.method}")
     fit = fit_ellipsoid if args.method == "ellipsoid" else fit_hard_iron
     # Planar data: fit in the plane perpendicular to gravity, not the samples' own plane
     # (soft-iron cross terms tilt that one and leak the vertical field into x/y).
@@ -201,11 +260,12 @@ def _fit_vector(args, log):
 
 def handler(args, ui) -> int:
     from mponav.calibration import CalibrationError, save_calibration
-    from mponav.cli.main import _describe_log, _read_log
+    from mponav.cli.main import _describe_log, _print_reader_notes, _read_log
     from mponav.errors import MissingStreamError
 
     log = _read_log(args.log, args.format, args.opt)
     ui.info(_describe_log(log, args.log))
+    _print_reader_notes(log, ui)  # what the reader dropped or repaired, as convert says it
     if log.mag is None or not len(log.mag):
         raise MissingStreamError(f"{args.log}: the log has no magnetometer samples to calibrate")
     try:
