@@ -52,6 +52,13 @@ moving segment's speed is scaled by U(0.8, 1.2) (multirotor within [2, 12] m/s, 
 |v| <= 1.5 m/s), spins in place turn either way, the multirotor's yaw rates while
 translating are scaled by U(0.8, 1.2) and the rover's slopes by U(0.7, 1.3).  The
 structure (which segments, their durations and directions) does not change.
+
+Varied trajectories (``vary_trajectory=True``, every scenario): the seed also draws the
+trajectory's free numbers within plausible ranges (turn rates and angles, speeds, climb
+and descent rates and heights, leg lengths, grades, bank angles, the initial heading),
+keeping each scenario's sequence of manoeuvres; see :mod:`mponav.sim.vary`.  The sensor
+noise streams are those of the same seed without it; the default (False) leaves every
+log exactly as before.
 """
 
 from __future__ import annotations
@@ -83,6 +90,7 @@ from mponav.sim.trajectory import (
     Segment,
     generate_trajectory,
 )
+from mponav.sim.vary import varied_program
 
 __all__ = ["SCENARIOS", "ScenarioSpec", "scenario_program", "simulate"]
 
@@ -379,14 +387,23 @@ def _spec(scenario: str) -> ScenarioSpec:
 
 
 def scenario_program(
-    scenario: str, duration_s: float | None = None, rng: np.random.Generator | None = None
+    scenario: str, duration_s: float | None = None, rng: np.random.Generator | None = None,
+    *, vary_trajectory: bool = False,
 ) -> MotionProgram:
     """The motion program of a scenario, with the body repeated to last ``duration_s``.
 
     With ``rng``, scenarios that vary with the seed (multirotor, rover) return the
     variant it draws (each repetition of the body drawn anew); without, the nominal one.
+    With ``vary_trajectory`` (needs ``rng``), every scenario's free numbers are drawn
+    (:func:`mponav.sim.vary.varied_program`), for at least ``duration_s`` (default: the
+    nominal program's duration).
     """
     spec = _spec(scenario)
+    if vary_trajectory:
+        if rng is None:
+            raise ConfigError("vary_trajectory needs an rng")
+        T = spec.program(1).duration_s if duration_s is None else float(duration_s)
+        return varied_program(spec, T, rng)
     n_body = 1
     if duration_s is not None:
         fixed = sum(s.duration_s for s in spec.prefix + spec.suffix)
@@ -426,6 +443,7 @@ def simulate(
     mag_errors: MagErrorModel | None = None,
     gps_errors: GpsErrorModel | None = None,
     ideal: bool = False,
+    vary_trajectory: bool = False,
 ) -> SensorLog:
     """A deterministic simulated log of ``scenario`` (a key of :data:`SCENARIOS`).
 
@@ -438,6 +456,10 @@ def simulate(
     more accelerometer noise); ``ideal=True`` turns every error and noise off (the
     explicit models, if also given, take precedence).  For the multirotor and rover the
     trajectory also varies with the seed (a fourth independent stream).
+    ``vary_trajectory=True`` draws the trajectory's free numbers from that fourth stream
+    for every scenario (see :mod:`mponav.sim.vary`; the sensor streams are unchanged); the
+    log then lasts ``duration_s`` or the nominal 300 s, and ``meta["vary_trajectory"]``
+    is True.
 
     The IMU has ``round(duration_s · imu_rate_hz)`` samples, sample k describing
     [t_k, t_k+1) (see :mod:`mponav.sim.sensors`); the reference holds the true attitude,
@@ -462,10 +484,14 @@ def simulate(
         seed_used = None
     rng_imu, rng_mag, rng_gps = rng.spawn(3)
     # spawned after the sensor streams, so car and flight draw exactly as before
-    rng_traj = rng.spawn(1)[0] if spec.vary is not None else None
+    rng_traj = rng.spawn(1)[0] if (spec.vary is not None or vary_trajectory) else None
 
-    program = scenario_program(scenario, duration_s, rng=rng_traj)
-    T = program.duration_s if duration_s is None else float(duration_s)
+    if vary_trajectory:
+        T = spec.program(1).duration_s if duration_s is None else float(duration_s)
+        program = scenario_program(scenario, T, rng=rng_traj, vary_trajectory=True)
+    else:
+        program = scenario_program(scenario, duration_s, rng=rng_traj)
+        T = program.duration_s if duration_s is None else float(duration_s)
     lat0, lon0 = math.radians(spec.lat_deg), math.radians(spec.lon_deg)
     traj = generate_trajectory(
         program, lat0=lat0, lon0=lon0, alt0=spec.alt_m, rate_hz=imu_rate_hz, duration_s=T
@@ -491,7 +517,8 @@ def simulate(
     i_1hz = np.arange(0, n, max(1, round(imu_rate_hz)))
     meta = {
         "source": "mponav-sim",
-        "name": f"sim-{scenario}-seed{seed_used if seed_used is not None else 'rng'}",
+        "name": (f"sim-{scenario}{'-varied' if vary_trajectory else ''}-seed"
+                 f"{seed_used if seed_used is not None else 'rng'}"),
         "scenario": scenario,
         "description": spec.description,
         "seed": seed_used,
@@ -522,6 +549,7 @@ def simulate(
             "resolved in the mid-interval attitude"
         ),
         "program": program.describe(),
+        **({"vary_trajectory": True} if vary_trajectory else {}),
         "truth": {
             "mag_soft_iron": mag_errors.as_dict()["soft_iron"],
             "mag_hard_iron_uT": mag_errors.as_dict()["hard_iron_uT"],
