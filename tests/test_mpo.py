@@ -91,18 +91,22 @@ def test_prescribed_degree_of_stability(sigma, horizon):
         assert worst < np.linalg.eigvals(F - L0 @ H).real.max()
 
 
-def test_startup_schedule_decays_to_the_paper_design(short_car):
+@pytest.mark.parametrize("steady", [0.0, 0.01])
+def test_startup_schedule_decays_to_the_steady_design(short_car, steady):
     log = short_car
-    est = MpoAhrs(MpoParams(startup_tau_s=5.0))
+    est = MpoAhrs(MpoParams(startup_tau_s=5.0, stability_margin=steady))
     est.run(log)
     par = est.params
     t_off = par.startup_tau_s * math.log(par.startup_margin / MARGIN_FLOOR)
     assert log.duration > t_off  # the run outlived the start-up part ...
-    assert est.gain_state[21] == par.stability_margin == 0.0  # ... and ends on σ = 0
-    assert est.last_gain_info["margin"] == 0.0
-    # without the schedule the estimator is the paper's fixed design from the first sample
-    paper = MpoPaperAhrs().run(log.slice_time(0, 5.0))
+    assert est.gain_state[21] == par.stability_margin == steady  # ... and ends on the steady σ
+    assert est.last_gain_info["margin"] == steady
+    # without the schedule or a margin the estimator is the paper's fixed design (σ = 0) from
+    # the first sample to the last
+    paper_est = MpoPaperAhrs()
+    paper = paper_est.run(log.slice_time(0, 5.0))
     assert paper.method == "mpo-paper" and paper.info["startup_margin"] == 0.0
+    assert paper_est.params.stability_margin == 0.0 and paper_est.last_gain_info["margin"] == 0.0
 
 
 def test_startup_schedule_converges_the_gyro_bias_faster(sim_logs):
@@ -154,8 +158,9 @@ def test_mpo_accuracy_beside_the_ekf(sim_logs, scenario):
 @pytest.mark.parametrize("scenario", [
     "car",
     pytest.param("flight", marks=pytest.mark.xfail(strict=True, reason=(
-        "open (issue 11): with the one default set the MPO is 2.1-3.7× the EKF on every "
-        "angle of the simulated fixed-wing"))),
+        "open (issue 11): with the one default set the MPO is 2.5-3.7× the EKF on roll and "
+        "pitch of the simulated fixed-wing (1.36° / 1.03° against 0.37° / 0.42°); with "
+        "stability_margin=0.01 and gate_open_after=3, roll 1.7×, pitch and yaw better"))),
 ])
 def test_mpo_accuracy_beside_the_ekf_with_the_defaults(sim_logs, scenario):
     log = sim_logs[scenario]
@@ -189,3 +194,40 @@ def test_kernel_matches_python_reference_with_the_navigation_frame_lowpass(short
     params = MpoParams().replace(acc_lowpass_s=2.0)
     np.testing.assert_allclose(MpoAhrs(params).run(log).q_wxyz,
                                mpo_reference_run(log, params), rtol=0, atol=1e-10)
+
+
+def test_course_gate_opens_after_consecutive_outliers_and_closes_again():
+    """ahrs_core.course_gate: the MPO gates on ν²/r (no covariance), so a run of course fixes
+    outside the gate is the estimate's error and opens it, until one fix is inside."""
+    from mponav.estimators import ahrs_core as core
+    from mponav.estimators.ahrs_core import AhrsParams
+
+    p = AhrsParams().to_array()
+    gate = p[core.P_GATE_HEADING]
+    s = core.new_state()
+    g = core.course_gate.py_func
+    assert [g(s, p, 2 * gate, 3.0) for _ in range(4)] == [gate, gate, np.inf, np.inf]
+    assert s[core.S_N_COURSE_OPEN] == 2
+    assert g(s, p, 0.5 * gate, 3.0) == gate  # inside: closed again, the run restarts
+    assert [g(s, p, 2 * gate, 3.0) for _ in range(2)] == [gate, gate]
+    s2 = core.new_state()
+    assert all(g(s2, p, 2 * gate, 0.0) == gate for _ in range(10))  # 0: never opens
+
+
+def test_course_gate_rule_lets_the_course_hold_the_mpo_heading(sim_logs):
+    """On the simulated fixed-wing the MPO's heading drifted past the course gate and the
+    gate then kept the course out.  With the rule the yaw MAE after the first minute is
+    lower, without the steady margin (the default; measured 3.30° against 4.68°) and with
+    σ_ss = 0.01 (0.87° against 1.21°)."""
+    from mponav.evaluation.metrics import angle_stats, euler_errors
+
+    log = sim_logs["flight"]
+
+    def late_yaw(**kw):
+        t, err = euler_errors(MpoAhrs(MpoParams(**kw)).run(log), log.reference)
+        return angle_stats(err[t > t[0] + 60.0, 2])["mae_deg"]
+
+    for margin in (0.0, 0.01):
+        with_rule = late_yaw(stability_margin=margin, gate_open_after=3)
+        without = late_yaw(stability_margin=margin, gate_open_after=0)
+        assert with_rule < 0.8 * without, (margin, with_rule, without)

@@ -82,7 +82,9 @@ S_RLP_G = S_CV + CV_SIZE  # 3, low-passed gyro (rest detection from the IMU)
 S_RLP_A = S_RLP_G + 3  # 3, low-passed accelerometer
 S_REST_S = S_RLP_A + 3  # seconds the IMU has looked still
 S_RLP_INIT = S_REST_S + 1
-STATE_SIZE = S_RLP_INIT + 1
+S_COURSE_RUN = S_RLP_INIT + 1  # consecutive course fixes outside the heading gate
+S_N_COURSE_OPEN = S_COURSE_RUN + 1  # course fixes taken with the gate open (counter)
+STATE_SIZE = S_N_COURSE_OPEN + 1
 
 COUNTERS = {
     "gravity_updates": S_N_ACC,
@@ -93,6 +95,7 @@ COUNTERS = {
     "mag_rejected_course": S_N_MAG_COURSE,
     "course_updates": S_N_COURSE,
     "course_gated": S_N_COURSE_GATED,
+    "course_gate_opened": S_N_COURSE_OPEN,
     "zero_rate_updates": S_N_ZARU,
 }
 
@@ -290,6 +293,7 @@ class AhrsParams:
                     raise ConfigError(f"{f.name} must be finite and >= 0, got {v!r}")
         if self.acc_update_every < 1:
             raise ConfigError(f"acc_update_every must be >= 1, got {self.acc_update_every}")
+
 
     def replace(self, **kw) -> AhrsParams:
         unknown = set(kw) - {f.name for f in fields(self)}
@@ -622,6 +626,23 @@ def course_accumulate(s, p, C_nb, acc_b, dt):
     omega = s[S_GYR : S_GYR + 3] - s[S_B : S_B + 3]
     cv_accumulate(s[S_CV : S_CV + CV_SIZE], C_nb, acc_b, omega, dt)
     imu_rest_update(s, p, s[S_GYR : S_GYR + 3], acc_b, dt)
+
+
+@njit(cache=True)
+def course_gate(s, p, nis, open_after):
+    """The heading gate for this course fix, whose normalised innovation squared is ``nis``:
+    ``gate_heading_chi2``, or infinite once ``open_after`` (> 0) consecutive fixes were
+    outside it, until one is inside again (used by the MPO, ``MpoParams.gate_open_after``)."""
+    gate = p[P_GATE_HEADING]
+    if nis > gate:
+        s[S_COURSE_RUN] += 1.0
+    else:
+        s[S_COURSE_RUN] = 0.0
+        return gate
+    if open_after > 0.0 and s[S_COURSE_RUN] >= open_after:
+        s[S_N_COURSE_OPEN] += 1.0
+        return np.inf
+    return gate
 
 
 @njit(cache=True)

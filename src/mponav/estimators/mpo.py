@@ -89,7 +89,8 @@ M_MARGIN_TAU = 8  # decay time of the start-up part, s
 M_MARGIN_TOL = 9  # recompute when the margin moved by this fraction
 M_REACQUIRE = 10  # restart the schedule when the GPS course returns after this gap, s
 M_REACQ_MARGIN = 11  # σ₀ of that restarted schedule, 1/s
-MP_SIZE = 12
+M_GATE_OPEN = 12  # consecutive gated course fixes after which the course gate opens
+MP_SIZE = 13
 
 #: below this (1/s) the start-up part of the margin is dropped: the gain is the steady design
 MARGIN_FLOOR = 1e-3
@@ -118,7 +119,11 @@ class MpoParams:
     dt_cap_factor: float = 3.0
     #: prescribed degree of stability σ, 1/s, in steady state: the gain is designed for
     #: ``F + σI`` (cost weight ``e^{+2στ}``), so the error dynamics ``F − LH`` decay at least
-    #: like ``e^{−σt}``.  0 is the paper's design (the dual LQR weights as they are).
+    #: like ``e^{−σt}``.  0 is the paper's design (the dual LQR weights as they are).  0.01
+    #: (a 100 s bound) lets the bias about the vertical converge after the start-up schedule
+    #: has decayed (a 0.2 °/s error held the simulated flight's heading 6° off the course)
+    #: and helps the varied simulated car and flight, but costs the ANSFL quadrotor's heading
+    #: (above 1.25× VQF) and the simulated car without GPS; not the default
     stability_margin: float = 0.0
     #: start-up schedule: ``σ(t) = σ_ss + σ₀ e^{−(t − t₀)/τ}`` with σ₀ this value (1/s).
     #: A steady-state gain has no memory of the initial uncertainty, so from a cold start
@@ -126,6 +131,8 @@ class MpoParams:
     #: on the slow time constants of the steady problem (a minute or more for the bias).
     #: A decaying margin converges fast first and ends on the paper's gain, like the
     #: initialisation ramp of fixed-gain AHRS filters.  0 switches it off (``mpo-paper``).
+    #: This, ``startup_tau_s``, ``stability_margin`` and ``gate_open_after`` were chosen by
+    #: ``benchmarks/choose_mpo_schedule.py`` (docs/results.md §0)
     startup_margin: float = 0.1
     #: τ of the start-up schedule, s
     startup_tau_s: float = 30.0
@@ -137,6 +144,14 @@ class MpoParams:
     reacquire_after_s: float = 10.0
     #: σ₀ of the restarted schedule, 1/s (smaller than at start-up: only the heading drifted)
     reacquire_margin: float = 0.05
+    #: the heading gate opens for the GPS course after this many consecutive course fixes
+    #: outside it, until one is inside again (0: never).  The EKF gates on ν²/(HPHᵀ + r), whose
+    #: P grows with its error; this observer has no covariance and gates on ν²/r alone, so
+    #: a heading a few degrees past the gate stopped listening to the course for good (the
+    #: simulated flight: 6° off for minutes).  3 (three outliers in a row at 1 Hz are the
+    #: estimate's error) helps the simulated flight but costs the ANSFL quadrotor's heading,
+    #: whose course is not quite its heading: 0 is the default
+    gate_open_after: int = 0
 
     def __post_init__(self):
         if not (math.isfinite(self.horizon_s) and self.horizon_s > 0):
@@ -145,6 +160,8 @@ class MpoParams:
             raise ConfigError(f"n_terms must be an integer >= 1, got {self.n_terms!r}")
         if self.alpha < 0:
             raise ConfigError(f"alpha must be >= 0, got {self.alpha!r}")
+        if int(self.gate_open_after) != self.gate_open_after or self.gate_open_after < 0:
+            raise ConfigError(f"gate_open_after must be an integer >= 0, got {self.gate_open_after!r}")
         for name in ("stability_margin", "startup_margin", "reacquire_margin"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
@@ -272,7 +289,7 @@ def mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps):
                 C = model.dcm_from_quat(s[core.S_Q : core.S_Q + 4])
                 continue
             core.first_course(s, p)  # the heading source is the course from now on
-            scale = core.gate_scale(nu * nu / r, p[core.P_GATE_HEADING])
+            scale = core.gate_scale(nu * nu / r, core.course_gate(s, p, nu * nu / r, mp[M_GATE_OPEN]))
             s[core.S_N_COURSE] += 1.0
             s[core.S_N_COURSE_GATED] += 1.0 if scale > 1.0 else 0.0
             C = _correct(s, p, Lt, 4, 1, np.array([nu]), _cap(dtc, mp[M_DT_GPS], mp[M_DT_CAP]), 1.0 / scale, C)
@@ -448,6 +465,7 @@ class MpoAhrs:
         mp[M_MARGIN_TOL] = self.params.margin_tol
         mp[M_REACQUIRE] = self.params.reacquire_after_s
         mp[M_REACQ_MARGIN] = self.params.reacquire_margin
+        mp[M_GATE_OPEN] = self.params.gate_open_after
         return mp
 
     def _update_gain(self, params_used: MpoParams) -> None:
@@ -536,12 +554,12 @@ class MpoAhrs:
 
 
 class MpoPaperAhrs(MpoAhrs):
-    """The MPO exactly as the paper designs it: one fixed design (no start-up or
-    re-acquisition schedule: ``startup_margin = reacquire_margin = 0``), the gain still
-    following the linearisation."""
+    """The MPO exactly as the paper designs it: one fixed design (no prescribed degree of
+    stability, no start-up or re-acquisition schedule: ``stability_margin = startup_margin
+    = reacquire_margin = 0``), the gain still following the linearisation."""
 
     #: what makes it the paper's design
-    FIXED = {"startup_margin": 0.0, "reacquire_margin": 0.0}
+    FIXED = {"stability_margin": 0.0, "startup_margin": 0.0, "reacquire_margin": 0.0}
 
     name = "mpo-paper"
 
