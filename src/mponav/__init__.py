@@ -30,8 +30,14 @@ Accelerometer
     down in NED), so a level sensor at rest reads ``[0, 0, -g]``.
 """
 
-from mponav._version import __version__
-from mponav.errors import ConfigError, LogFormatError, MissingStreamError, MponavError
+# First of all: key numba's on-disk cache on every source file of the package, so a kernel
+# never runs a stale inlined copy of another file's function or constant (see _jit_cache).
+from mponav import _jit_cache
+
+_jit_cache.configure()
+
+from mponav._version import __version__  # noqa: E402
+from mponav.errors import ConfigError, LogFormatError, MissingStreamError, MponavError  # noqa: E402
 
 __all__ = [
     "ConfigError",
