@@ -170,17 +170,17 @@ def test_run_writes_the_csv(fake_methods, patched_log, capsys, tmp_path):
                              "--out", str(path))
     assert code == 0, err
     lines = path.read_text().splitlines()
-    assert lines[0] == "t,roll,pitch,yaw,qw,qx,qy,qz"
+    assert lines[0] == "t_s,roll_deg,pitch_deg,yaw_deg,qw,qx,qy,qz,heading_true"
     data = np.loadtxt(path, delimiter=",", skiprows=1)
     log = patched_log["log"]
-    assert data.shape == (len(log.imu), 8)
+    assert data.shape == (len(log.imu), 9)
     np.testing.assert_allclose(data[:, 0], log.imu.t, rtol=0, atol=1e-6)
     # Rows on the reference grid: the reference Euler angles with yaw + 2°, in degrees.
     want = np.degrees(log.reference.euler())
     want[:, 2] = (want[:, 2] + YAW_ERROR_DEG + 180.0) % 360.0 - 180.0
     got = data[::2, 1:4]
     np.testing.assert_allclose(got, want, rtol=0, atol=2e-6)
-    q = data[:, 4:]
+    q = data[:, 4:8]
     np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-8)
     assert (q[:, 0] >= 0).all()
     np.testing.assert_allclose(np.degrees(euler_from_q_wxyz(q)), data[:, 1:4], atol=1e-5)
@@ -431,7 +431,8 @@ def test_simulate_then_run_and_compare_with_ekf(capsys, tmp_path):
     assert code == 0, err
     with open(csv_path) as fh:
         rows = list(csv.reader(fh))
-    assert rows[0] == ["t", "roll", "pitch", "yaw", "qw", "qx", "qy", "qz"]
+    assert rows[0] == ["t_s", "roll_deg", "pitch_deg", "yaw_deg", "qw", "qx", "qy", "qz",
+                       "heading_true"]
     assert len(rows) - 1 == 3000  # 30 s at 100 Hz, one row per IMU sample
 
     js = tmp_path / "r.json"
@@ -462,3 +463,76 @@ def test_demo_runs_every_available_method(capsys, tmp_path, monkeypatch):
     assert sum(l.startswith("ekf") for l in out.splitlines()) == 2
     code, _, err = run_cli(capsys, "-q", "demo", "--out", str(out_dir))  # re-run replaces
     assert code == 0, err
+
+
+# ---- the output CSV: units in the header, heading flag, --extra columns ---------------------
+
+def test_run_csv_units_heading_flag_and_extra_columns(capsys, tmp_path):
+    from mponav.estimators.ekf import EkfAhrs
+    from mponav.io import read_log, write_native
+    from mponav.sim import simulate
+
+    folder = tmp_path / "car"
+    write_native(simulate("car", seed=6, duration_s=20.0), folder)
+    out = tmp_path / "ekf.csv"
+    code, _, err = run_cli(capsys, "run", folder, "-m", "ekf", "-o", out, "--extra", "bias,std")
+    assert code == 0, err
+    header = out.read_text().splitlines()[0].split(",")
+    assert header[:8] == ["t_s", "roll_deg", "pitch_deg", "yaw_deg", "qw", "qx", "qy", "qz"]
+    assert header[8:] == ["heading_true", "bg_x_dps", "bg_y_dps", "bg_z_dps",
+                          "att_n_std_deg", "att_e_std_deg", "att_d_std_deg",
+                          "bg_x_std_dps", "bg_y_std_dps", "bg_z_std_dps"]
+    data = np.loadtxt(out, delimiter=",", skiprows=1)
+    # the log states its declination: the yaw is from true north
+    assert (data[:, 8] == 1).all() and "heading_true = 1" in err
+    est = EkfAhrs().run(read_log(folder))  # the same run, in Python
+    assert data.shape[0] == len(est.t)
+    np.testing.assert_allclose(data[:, 9:12], np.degrees(est.extra["gyro_bias_b"]), atol=1e-6)
+    sd = np.sqrt(est.extra["P_diag"])
+    np.testing.assert_allclose(data[:, 12:15], np.degrees(sd[:, :3]), rtol=1e-5)
+    np.testing.assert_allclose(data[:, 15:18], np.degrees(sd[:, 3:]), rtol=1e-5)
+    assert data[-1, 14] < data[0, 14]  # the heading std shrinks as the filter converges
+
+    # without a declination, a date or a place the heading is magnetic: flag 0
+    meta = json.loads((folder / "meta.json").read_text())
+    for k in ("declination_rad", "date"):
+        meta.pop(k, None)
+    (folder / "meta.json").write_text(json.dumps(meta))
+    code, _, err = run_cli(capsys, "run", folder, "-m", "ekf", "-o", out)
+    assert code == 0, err
+    lines = out.read_text().splitlines()
+    assert lines[0].split(",")[-1] == "heading_true" and "heading_true = 0" in err
+    assert (np.loadtxt(out, delimiter=",", skiprows=1)[:, 8] == 0).all()
+    # --declination makes it true again; the MPO has no covariance: a note, no std columns
+    code, _, err = run_cli(capsys, "run", folder, "-m", "mpo", "-o", out, "--declination", "4.5",
+                           "--extra", "std")
+    assert code == 0, err
+    assert out.read_text().splitlines()[0].split(",")[-1] == "heading_true"
+    assert "mpo has no covariance" in err
+    assert (np.loadtxt(out, delimiter=",", skiprows=1)[:, 8] == 1).all()
+    code, _, err = run_cli(capsys, "run", folder, "-m", "ekf", "-o", out, "--extra", "bias,sigma")
+    assert code == 2 and "--extra" in one_line_error(err)
+    # no magnetometer and no GPS: no absolute heading, -1 (a number: the rows stay finite)
+    (folder / "mag.csv").unlink()
+    (folder / "gps.csv").unlink()
+    code, _, err = run_cli(capsys, "run", folder, "-m", "ekf", "-o", out)
+    assert code == 0, err
+    data = np.loadtxt(out, delimiter=",", skiprows=1)
+    assert (data[:, 8] == -1).all() and np.isfinite(data).all() and "relative to the start" in err
+
+
+def test_columns_option_implies_generic_csv_on_convert(capsys, tmp_path):
+    from mponav.io import read_log
+
+    p = tmp_path / "own.csv"
+    t = np.arange(300) / 100.0
+    z = np.zeros(len(t))
+    _csv(p, "time,wx,wy,wz,fx,fy,fz", np.column_stack([t, z, z, z + 0.1, z, z, z + 1.0]))
+    m = tmp_path / "own.toml"
+    m.write_text('t = "time"\nt_unit = "s"\nframe = "FLU"\n[gyr]\ncolumns = ["wx", "wy", "wz"]\n'
+                 'unit = "deg/s"\n[acc]\ncolumns = ["fx", "fy", "fz"]\nunit = "g"\n')
+    code, _, err = run_cli(capsys, "convert", p, tmp_path / "native", "--columns", m)
+    assert code == 0, err
+    log = read_log(tmp_path / "native")
+    np.testing.assert_allclose(log.imu.gyr_b[:, 2], -np.radians(0.1), rtol=1e-9)
+    np.testing.assert_allclose(log.imu.acc_b[:, 2], -9.80665, rtol=1e-9)

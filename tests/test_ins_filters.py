@@ -325,7 +325,8 @@ def test_cli_run_writes_position_columns_and_compare_reports_them(tmp_path):
     out = tmp_path / "ins.csv"
     assert main(["-q", "run", str(tmp_path / "log"), "-m", "ins-ekf", "-o", str(out)]) == 0
     header = out.read_text().splitlines()[0]
-    assert header == "t,roll,pitch,yaw,qw,qx,qy,qz,lat,lon,alt,vn,ve,vd"
+    assert header == ("t_s,roll_deg,pitch_deg,yaw_deg,qw,qx,qy,qz,lat_deg,lon_deg,alt_m,"
+                      "vn_mps,ve_mps,vd_mps,heading_true")
     data = np.loadtxt(out, delimiter=",", skiprows=1)
     ok = np.isfinite(data[:, 8])
     np.testing.assert_allclose(data[ok, 8], np.degrees(log.reference.lat[ok]), atol=1e-4)

@@ -6,6 +6,7 @@ Subcommands (``mponav <command> --help`` for each)::
     mponav simulate {car,flight,multirotor,rover} --out DIR [--seed N] [--duration S]
                     [--gps-outage T0:T1 ...]
     mponav run LOG --method ekf --out FILE.csv [--format F] [--mag-cal CAL.json|online-harmonic]
+               [--out-format csv|tum|kml|gpx] [--extra bias,std] [--columns MAP.toml]
     mponav compare LOG --methods ekf,mpo [--json FILE] [--plot DIR] [--skip S] [--format F]
     mponav convert IN OUT [--format F]
     mponav sweep LOG [--horizons 2,4] [--terms 5,10] [--json FILE]
@@ -132,6 +133,12 @@ def _read_log(path: str, fmt: str | None, opts=()):
         raise MponavError(f"{path}: no such file or folder")
     from mponav.io import read_log
 
+    opts = list(opts)
+    maps = [v for k, v in opts if k == "columns"]
+    if len(maps) > 1:
+        raise ConfigError("give the column map once (--columns FILE or --opt columns=...)")
+    if maps and fmt is None:  # a column map is for the generic CSV reader
+        fmt = "generic-csv"
     _current_log[:] = [str(path)]
     # A reader's stray Python warning (numpy, h5py, ...) becomes one note of the log.
     with warnings.catch_warnings(record=True) as caught:
@@ -264,25 +271,125 @@ def _new_notes(own: list[str], printed: list[str]) -> list[str]:
     return out
 
 
-def _write_estimate_csv(est, path) -> Path:
-    """CSV ``t,roll,pitch,yaw,qw,qx,qy,qz`` (s, degrees, body→NED), one row per sample."""
+#: ``--extra`` values: the optional columns of the output CSV.
+CSV_EXTRAS = ("bias", "std")
+#: Names of the standard deviation columns by the size of ``extra["P_diag"]`` (the error
+#: states of :mod:`mponav.models.ahrs` and :mod:`mponav.models.ins`), with their scale.
+_STD_COLUMNS = {
+    6: [("att_n_std_deg", "deg"), ("att_e_std_deg", "deg"), ("att_d_std_deg", "deg"),
+        ("bg_x_std_dps", "deg"), ("bg_y_std_dps", "deg"), ("bg_z_std_dps", "deg")],
+    15: [("pn_std_m", 1), ("pe_std_m", 1), ("pd_std_m", 1),
+         ("vn_std_mps", 1), ("ve_std_mps", 1), ("vd_std_mps", 1),
+         ("att_n_std_deg", "deg"), ("att_e_std_deg", "deg"), ("att_d_std_deg", "deg"),
+         ("bg_x_std_dps", "deg"), ("bg_y_std_dps", "deg"), ("bg_z_std_dps", "deg"),
+         ("ba_x_std_mps2", 1), ("ba_y_std_mps2", 1), ("ba_z_std_mps2", 1)],
+}
+
+
+def _extras_list(text: str) -> list[str]:
+    names = [x.strip() for x in text.split(",") if x.strip()]
+    bad = [x for x in names if x not in CSV_EXTRAS]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"expected a comma-separated subset of {','.join(CSV_EXTRAS)}, "
+                                         f"got {text!r}")
+    return list(dict.fromkeys(names))
+
+
+def _setting(params, name: str, default):
+    """``params.name``, or that of its ``ahrs``/``ins`` part (an MPO's parameters)."""
+    for obj in (params, getattr(params, "ahrs", None), getattr(params, "ins", None)):
+        if obj is not None and hasattr(obj, name):
+            return getattr(obj, name)
+    return default
+
+
+def _heading_north(est, estimator=None, log=None) -> tuple[float, str]:
+    """``(flag, words)``: 1 when the yaw is from true north (a declination was applied to the
+    magnetometer heading, or the heading came from GPS course alone), 0 when from magnetic
+    north (the estimate's notes say "heading is magnetic": no declination known), -1 when
+    there is no absolute heading (no magnetometer and no GPS course: the gyro only; a number,
+    not NaN, so that a row with an estimate stays all finite)."""
+    params = getattr(estimator, "params_used", None) or getattr(estimator, "params", None)
+    notes = " ".join(str(n) for n in (est.info or {}).get("notes", []))
+    use_mag = bool(getattr(estimator, "use_mag", _setting(params, "use_mag", True)))
+    if log is None or (log.mag is not None and len(log.mag) and use_mag):
+        if "heading is magnetic" in notes:
+            return 0.0, "magnetic north (no declination known)"
+        return 1.0, "true north (declination applied)"
+    gps = log.gps
+    if gps is not None and len(gps) and gps.has_velocity and _setting(params, "use_course", True):
+        return 1.0, "true north (GPS course)"
+    return -1.0, "no absolute reference: it is relative to the start (no magnetometer, no GPS course)"
+
+
+def _write_estimate_csv(est, path, *, log=None, estimator=None, extras=()) -> tuple[Path, list[str]]:
+    """The output CSV of ``mponav run``; returns ``(path, notes)``.
+
+    Columns, units in the names: ``t_s,roll_deg,pitch_deg,yaw_deg,qw,qx,qy,qz`` (z-y-x Euler
+    angles and the quaternion body→NED, ``qw >= 0``), for an INS then
+    ``lat_deg,lon_deg,alt_m,vn_mps,ve_mps,vd_mps`` (the old columns, in the old order), then
+    ``heading_true`` (1: the yaw is from true north, 0: from magnetic north, -1: no absolute
+    heading; :func:`_heading_north`), then with ``extras`` ``bias``: ``bg_x_dps..`` (gyro
+    bias, deg/s) and for an INS ``ba_x_mps2..`` (accelerometer bias), ``std``: the square
+    roots of ``extra["P_diag"]`` (:data:`_STD_COLUMNS`: ``att_n/e/d_std_deg`` is the attitude
+    error about north/east/down, the yaw's is about ``att_d``).  One row per input IMU row:
+    the rows the reader dropped (``log.meta["imu_dropped_t"]``) are NaN rows at their times.
+    """
     import numpy as np
 
     from mponav.rotation import q_canonical
 
+    notes: list[str] = []
+    t = np.asarray(est.t, dtype=float)
+    cols = [("t_s", t, "%.6f")]
+    e = np.degrees(est.euler())
     q = q_canonical(est.q_wxyz)
-    data = np.column_stack([est.t, np.degrees(est.euler()), q])
-    header, fmt = "t,roll,pitch,yaw,qw,qx,qy,qz", ["%.6f"] + ["%.6f"] * 3 + ["%.9f"] * 4
+    cols += [(n, e[:, i], "%.6f") for i, n in enumerate(("roll_deg", "pitch_deg", "yaw_deg"))]
+    cols += [(n, q[:, i], "%.9f") for i, n in enumerate(("qw", "qx", "qy", "qz"))]
     x = est.extra or {}
     if all(k in x for k in ("lat", "lon", "alt", "v_n")):  # an INS: position and velocity too
-        data = np.column_stack([data, np.degrees(x["lat"]), np.degrees(x["lon"]), x["alt"], x["v_n"]])
-        header += ",lat,lon,alt,vn,ve,vd"
-        fmt += ["%.9f", "%.9f", "%.3f"] + ["%.4f"] * 3
+        v = np.asarray(x["v_n"], dtype=float)
+        cols += [("lat_deg", np.degrees(x["lat"]), "%.9f"), ("lon_deg", np.degrees(x["lon"]), "%.9f"),
+                 ("alt_m", np.asarray(x["alt"], dtype=float), "%.3f")]
+        cols += [(n, v[:, i], "%.4f") for i, n in enumerate(("vn_mps", "ve_mps", "vd_mps"))]
+    flag, words = _heading_north(est, estimator, log)
+    cols.append(("heading_true", np.full(len(t), flag), "%.0f"))
+    notes.append(f"heading_true = {flag:.0f}: the yaw is {'' if flag < 0 else 'from '}{words}")
+    if "bias" in extras:
+        if "gyro_bias_b" in x:
+            b = np.degrees(np.asarray(x["gyro_bias_b"], dtype=float))
+            cols += [(f"bg_{a}_dps", b[:, i], "%.6f") for i, a in enumerate("xyz")]
+        if "acc_bias_b" in x:
+            b = np.asarray(x["acc_bias_b"], dtype=float)
+            cols += [(f"ba_{a}_mps2", b[:, i], "%.6f") for i, a in enumerate("xyz")]
+        if "gyro_bias_b" not in x and "acc_bias_b" not in x:
+            notes.append(f"--extra bias: {est.method} has no bias estimate (no bias columns)")
+    if "std" in extras:
+        P = x.get("P_diag")
+        names = _STD_COLUMNS.get(np.shape(P)[1] if P is not None and np.ndim(P) == 2 else -1)
+        if names is None:
+            notes.append(f"--extra std: {est.method} has no covariance (no std columns)")
+        else:
+            with np.errstate(invalid="ignore"):
+                sd = np.sqrt(np.clip(np.asarray(P, dtype=float), 0.0, None))
+            cols += [(n, np.degrees(sd[:, i]) if u == "deg" else sd[:, i], "%.6g")
+                     for i, (n, u) in enumerate(names)]
+    data = np.column_stack([c for _, c, _ in cols])
+    dropped = np.asarray((log.meta.get("imu_dropped_t") if log is not None else None) or [], dtype=float)
+    if len(dropped):  # one row per input IMU row: NaN where the reader dropped the input
+        gap = np.full((len(dropped), data.shape[1]), np.nan)
+        gap[:, 0] = dropped
+        gap[:, [n for n, _, _ in cols].index("heading_true")] = flag
+        order = np.argsort(np.r_[t, dropped], kind="stable")
+        data = np.vstack([data, gap])[order]
+        notes.append(f"{len(dropped)} rows are NaN: the reader dropped their IMU input (non-finite, "
+                     "duplicated or implausible values); one row per input IMU row")
     path = Path(path)
     if path.parent != Path(""):
         path.parent.mkdir(parents=True, exist_ok=True)
-    np.savetxt(path, data, delimiter=",", header=header, comments="", fmt=fmt)
-    return path
+    np.savetxt(path, data, delimiter=",", header=",".join(n for n, _, _ in cols), comments="",
+               fmt=[f for _, _, f in cols])
+    return path, notes
 
 
 def _compare(log, log_label: str, estimators: dict, ui: Ui, *, mag_cal=None, skip_s=0.0,
@@ -384,6 +491,15 @@ def _reader_option(text: str) -> tuple[str, object]:
     return key.strip(), parsed
 
 
+class _ColumnMapAction(argparse.Action):
+    """``--columns FILE`` is ``--opt columns=FILE``: the generic CSV reader's column map."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        opts = list(getattr(namespace, "opt", None) or [])
+        opts.append(("columns", values))
+        namespace.opt = opts
+
+
 def _add_format(p):
     p.add_argument("--format", "-f", dest="format", default=None, metavar="F",
                    help="input format (default: detected from the file or folder)")
@@ -391,6 +507,11 @@ def _add_format(p):
                    metavar="KEY=VALUE",
                    help="reader option, repeatable (e.g. --opt dot=1, --opt gps_rate_hz=1); "
                         "VALUE is read as JSON when it parses, else as text")
+    p.add_argument("--columns", action=_ColumnMapAction, dest="columns_map", default=None,
+                   metavar="FILE.toml",
+                   help="column map of your own CSV (TOML or JSON: which columns hold the IMU, "
+                        "magnetometer, GPS and reference, their units and axes; "
+                        "docs/csv_columns.md); implies --format generic-csv")
 
 
 def _add_mag_cal(p):
@@ -517,11 +638,24 @@ def _cmd_simulate(args, ui: Ui) -> int:
     return 0
 
 
+#: ``run --out-format`` values; a file name ending in one of them chooses it too.
+OUT_FORMATS = ("csv", "tum", "kml", "gpx")
+
+
 def _add_run(p):
     p.add_argument("log", metavar="LOG", help="log file or folder")
     p.add_argument("--method", "-m", required=True, help="estimator name (e.g. ekf, mpo)")
-    p.add_argument("--out", "-o", required=True, metavar="FILE.csv",
-                   help="output CSV: t,roll,pitch,yaw,qw,qx,qy,qz (degrees, body→NED)")
+    p.add_argument("--out", "-o", required=True, metavar="FILE",
+                   help="output file: CSV t_s,roll_deg,pitch_deg,yaw_deg,qw,qx,qy,qz (body→NED; an "
+                        "INS adds lat_deg,lon_deg,alt_m,vn_mps,ve_mps,vd_mps), then heading_true "
+                        "(1 true north, 0 magnetic), one row per input IMU row")
+    p.add_argument("--out-format", choices=OUT_FORMATS, default=None,
+                   help="csv (default), tum (timestamp tx ty tz qx qy qz qw for evo: position "
+                        "in local NED metres; 0 for an AHRS, which has none), kml or gpx (the "
+                        "INS track); default: from the --out file's extension, else csv")
+    p.add_argument("--extra", type=_extras_list, default=[], metavar="bias,std",
+                   help="optional CSV columns: bias (gyro, and for an INS accelerometer, bias) "
+                        "and std (standard deviations from the filter covariance)")
     _add_format(p)
     _add_mag_cal(p)
     _add_params(p)
@@ -530,6 +664,9 @@ def _add_run(p):
 
 def _cmd_run(args, ui: Ui) -> int:
     _select_params(args, [args.method])  # the method and its parameters checked before reading
+    fmt = args.out_format or _out_format(args.out)
+    if fmt != "csv" and args.extra:
+        raise ConfigError(f"--extra is for the CSV output, not --out-format {fmt}")
     log = _read_log(args.log, args.format, args.opt)
     _apply_where(args, log)
     mag_cal = _load_mag_cal(args.mag_cal, log, ui)
@@ -538,9 +675,27 @@ def _cmd_run(args, ui: Ui) -> int:
     estimators = _make_estimators([args.method], sel.params)
     notes = _print_log_notes(log, ui)
     est = _run_one(args.method, estimators[args.method], log, ui, mag_cal, notes)
-    path = _write_estimate_csv(est, args.out)
-    ui.info(f"wrote {path}: {len(est.t)} rows, {args.method} ran in {est.runtime_s:.2f} s")
+    if fmt == "csv":
+        path, out_notes = _write_estimate_csv(est, args.out, log=log,
+                                              estimator=estimators[args.method], extras=args.extra)
+        with open(path, encoding="utf-8") as fh:
+            rows = sum(1 for _ in fh) - 1
+    else:
+        from mponav.io.export import write
+
+        path, out_notes = write(est, args.out, fmt, name=f"{log.name} ({args.method})")
+        rows = None
+    for n in out_notes:
+        ui.note(n)
+    what = f"{rows} rows" if rows is not None else f"{fmt.upper()} file"
+    ui.info(f"wrote {path}: {what}, {args.method} ran in {est.runtime_s:.2f} s")
     return 0
+
+
+def _out_format(path) -> str:
+    """The output format a file name implies (``.tum``, ``.kml``, ``.gpx``), else csv."""
+    ext = Path(str(path)).suffix.lower().lstrip(".")
+    return ext if ext in OUT_FORMATS else "csv"
 
 
 def _add_compare(p):
@@ -743,6 +898,9 @@ def _path_args(args) -> list[str]:
         v = getattr(args, key, None)
         if isinstance(v, (str, Path)) and str(v):
             out += [str(v), str(Path(v))]
+    for k, v in getattr(args, "opt", None) or []:  # a column map file (--columns)
+        if k == "columns" and isinstance(v, str) and v:
+            out += [v, str(Path(v))]
     return out
 
 
