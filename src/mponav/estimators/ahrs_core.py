@@ -84,7 +84,12 @@ S_REST_S = S_RLP_A + 3  # seconds the IMU has looked still
 S_RLP_INIT = S_REST_S + 1
 S_COURSE_RUN = S_RLP_INIT + 1  # consecutive course fixes outside the heading gate
 S_N_COURSE_OPEN = S_COURSE_RUN + 1  # course fixes taken with the gate open (counter)
-STATE_SIZE = S_N_COURSE_OPEN + 1
+S_GYR_SAT = S_N_COURSE_OPEN + 1  # 3, |rate| of each saturated axis of S_GYR (0: not saturated)
+S_N_GYR_SAT = S_GYR_SAT + 3  # gyro samples saturated on some axis (counter)
+S_N_ACC_SAT = S_N_GYR_SAT + 1  # accelerometer samples left out as saturated (counter)
+S_N_SAT_REALIGN = S_N_ACC_SAT + 1  # heading re-alignments after a saturation (counter)
+S_SAT_RECOVER = S_N_SAT_REALIGN + 1  # recovery after a saturated gyro (SAT_RECOVER_*)
+STATE_SIZE = S_SAT_RECOVER + 1
 
 COUNTERS = {
     "gravity_updates": S_N_ACC,
@@ -97,6 +102,9 @@ COUNTERS = {
     "course_gated": S_N_COURSE_GATED,
     "course_gate_opened": S_N_COURSE_OPEN,
     "zero_rate_updates": S_N_ZARU,
+    "gyro_saturated": S_N_GYR_SAT,
+    "acc_saturated": S_N_ACC_SAT,
+    "saturation_realigns": S_N_SAT_REALIGN,
 }
 
 # ---- parameter slots ---------------------------------------------------------------------
@@ -147,6 +155,20 @@ PARAM_SIZE = 43
 
 YAW_FROM_MAG = 1.0
 YAW_FROM_COURSE = 2.0
+
+#: a saturated gyro sample adds an attitude σ of this × the clip rate × dt about its axis
+#: (the EKF, ``ekf.saturation_noise``): the true rate exceeds the clip by an unknown amount
+SAT_SIGMA_FACTOR = 1.0
+#: recovery after a saturated gyro (``S_SAT_RECOVER``): from a saturated sample on (``TILT``)
+#: the specific-force low-pass restarts at every gravity update (its past samples were
+#: rotated with a wrong attitude) until a gravity innovation is back inside its gate (the
+#: EKF: not gated); the MPO, which has no covariance to widen, also keeps its gravity and
+#: heading gates open while ``TILT``, and then (``HEADING``) the next accepted magnetometer
+#: sample re-aligns the heading outright when it is more than :data:`SAT_REALIGN_RAD` off
+SAT_RECOVER_NONE = 0.0
+SAT_RECOVER_TILT = 1.0
+SAT_RECOVER_HEADING = 2.0
+SAT_REALIGN_RAD = math.radians(30.0)
 
 ACC_COMP_MODES = {"off": 0, "body-velocity": 1, "gps-difference": 2, "auto": 3}
 
@@ -280,6 +302,16 @@ class AhrsParams:
     #: a heading source that disagrees with the gyro for long (a magnetometer tens of degrees
     #: off in a car) must not be explained as a bias of several degrees per second
     gyro_bias_max_rad_s: float = math.radians(2.0)
+    #: gyro measurement range, rad/s: a sample at or beyond it (within 0.1 %) is saturated
+    #: on that axis (the true rate is at least that); NaN or 0: found from the data
+    #: (samples pinned at an axis's extreme, :func:`mponav.estimators.common.imu_saturation`);
+    #: inf: never.  While an axis is saturated the EKF widens its attitude uncertainty about
+    #: it by the clip rate × dt per sample (gravity and the magnetometer take over), and the
+    #: MPO restarts its start-up schedule when the saturation ends
+    gyro_range_rad_s: float = float("nan")
+    #: accelerometer measurement range, m/s², the same way (NaN or 0: from the data, inf:
+    #: never); a saturated sample is left out of the gravity measurement
+    acc_range_m_s2: float = float("nan")
 
     def __post_init__(self):
         if self.acc_compensation not in ACC_COMP_MODES:
@@ -288,7 +320,12 @@ class AhrsParams:
             )
         for f in fields(self):
             v = getattr(self, f.name)
-            if isinstance(v, float) and f.name not in ("declination_rad", "mag_ref_norm", "mag_ref_dip_rad"):
+            if f.name in ("gyro_range_rad_s", "acc_range_m_s2"):
+                if not (math.isnan(float(v)) or float(v) >= 0):
+                    raise ConfigError(f"{f.name} must be >= 0 (NaN or 0: found from the data, "
+                                      f"inf: never saturated), got {v!r}")
+            elif isinstance(v, float) and f.name not in ("declination_rad", "mag_ref_norm",
+                                                         "mag_ref_dip_rad"):
                 if not math.isfinite(v) or v < 0:
                     raise ConfigError(f"{f.name} must be finite and >= 0, got {v!r}")
         if self.acc_update_every < 1:
@@ -362,8 +399,9 @@ def new_state() -> np.ndarray:
 
 # ---- shared kernels ----------------------------------------------------------------------
 @njit(cache=True)
-def core_init(s, p, t, gyr_b, acc_b, mags, gps):
-    """Initialise from this sample's accelerometer and the first magnetometer sample."""
+def core_init(s, p, t, gyr_b, acc_b, mags, gps, sat):
+    """Initialise from this sample's accelerometer and the first magnetometer sample
+    (``sat``: this sample's saturation, :func:`stream_arrays`)."""
     n_mag = mags.shape[0]
     has_mag = n_mag > 0 and p[P_USE_MAG] > 0.0
     m0 = mags[0] if n_mag > 0 else np.zeros(3)
@@ -378,6 +416,7 @@ def core_init(s, p, t, gyr_b, acc_b, mags, gps):
     s[S_MAG_DIP] = p[P_MAG_REF_DIP]
     s[S_MAG_NREF] = 0.0 if math.isnan(p[P_MAG_REF_NORM]) else 1e9
     s[S_GYR : S_GYR + 3] = gyr_b
+    core_saturation(s, sat)
     C = dcm_from_quat(q)
     for i in range(gps.shape[0]):
         core_gps_fix(s, gps[i, 0], gps[i, 1:4], C)
@@ -395,6 +434,35 @@ def core_propagate(s, t, gyr_b):
     s[S_T] = t
     s[S_GYR : S_GYR + 3] = gyr_b
     return dt, dcm_from_quat(q)
+
+
+@njit(cache=True)
+def core_saturation(s, sat):
+    """After :func:`core_propagate`: the saturation of the gyro sample just stored (``sat``
+    (4,), a row of :func:`stream_arrays`' array).  Returns ``(prev, ended)``: the |rate|
+    per saturated axis of the sample that was just propagated over (zeros: none) and True
+    when that sample was saturated and this one is not (a saturated run ended at ``S_T``)."""
+    prev = s[S_GYR_SAT : S_GYR_SAT + 3].copy()
+    was = prev[0] > 0.0 or prev[1] > 0.0 or prev[2] > 0.0
+    now = sat[0] > 0.0 or sat[1] > 0.0 or sat[2] > 0.0
+    s[S_GYR_SAT : S_GYR_SAT + 3] = sat[0:3]
+    if now:
+        s[S_N_GYR_SAT] += 1.0
+    if was:
+        s[S_SAT_RECOVER] = SAT_RECOVER_TILT
+    return prev, was and not now
+
+
+@njit(cache=True)
+def sat_tilt_back(s, next_state):
+    """A gravity innovation inside its gate: the tilt is back after a saturated gyro."""
+    if s[S_SAT_RECOVER] == SAT_RECOVER_TILT:
+        s[S_SAT_RECOVER] = next_state
+
+
+@njit(cache=True)
+def saturated(prev):
+    return prev[0] > 0.0 or prev[1] > 0.0 or prev[2] > 0.0
 
 
 @njit(cache=True)
@@ -439,9 +507,13 @@ def vehicle_acceleration_n(s, p, t, C_nb, omega_b):
 
 
 @njit(cache=True)
-def core_acc_ready(s, p, acc_b):
+def core_acc_ready(s, p, acc_b, acc_sat):
     """Accumulate an accelerometer (and the current gyro) sample; True when a gravity
-    update is due."""
+    update is due.  A saturated sample (``acc_sat`` > 0) is left out: its specific force
+    is wrong by an unknown amount."""
+    if acc_sat > 0.0:
+        s[S_N_ACC_SAT] += 1.0
+        return False
     s[S_ACC_SUM : S_ACC_SUM + 3] += acc_b
     s[S_GYR_SUM : S_GYR_SUM + 3] += s[S_GYR : S_GYR + 3]
     s[S_ACC_N] += 1.0
@@ -476,7 +548,7 @@ def gravity_innovation(s, p, t, C_nb):
         # low-pass both sides in NED; apply_correction keeps the measured side consistent
         # with every attitude correction (it is rotated with the estimate)
         fm_n = C_nb @ f_b
-        if s[S_LP_INIT] == 0.0:
+        if s[S_LP_INIT] == 0.0 or s[S_SAT_RECOVER] == SAT_RECOVER_TILT:
             s[S_FLP : S_FLP + 3] = fm_n
             s[S_PLP : S_PLP + 3] = f_n
             s[S_LP_INIT] = 1.0
@@ -739,10 +811,20 @@ def gate_scale(nis, gate):
     return 1.0 if nis <= gate else nis / gate
 
 
-def stream_arrays(log):
+def stream_arrays(log, sat=None):
     """Flat arrays for the batch kernels, and per-IMU-sample index ranges of the other
-    streams (a measurement at time t is used at the first IMU sample at or after t)."""
+    streams (a measurement at time t is used at the first IMU sample at or after t).
+
+    The last array (N, 4) is the per-sample saturation
+    (:func:`mponav.estimators.common.saturation_array`): ``sat``, else the one
+    :func:`mponav.estimators.common.prepare_run` attached to the log it returns
+    (``log.imu_saturation``), else none (zeros)."""
     t = log.imu.t
+    if sat is None:
+        sat = getattr(log, "imu_saturation", None)
+    sat = np.zeros((len(t), 4)) if sat is None else np.ascontiguousarray(sat, dtype=float)
+    if sat.shape != (len(t), 4):
+        raise ValueError(f"saturation array of shape {sat.shape} for {len(t)} IMU samples")
     gyr = np.ascontiguousarray(log.imu.gyr_b)
     acc = np.ascontiguousarray(log.imu.acc_b)
     if log.mag is not None and len(log.mag):
@@ -763,7 +845,7 @@ def stream_arrays(log):
     else:
         gps = np.zeros((0, 6))
         gps_hi = np.zeros(len(t), dtype=np.int64)
-    return t, gyr, acc, mag, mag_hi.astype(np.int64), gps, gps_hi.astype(np.int64)
+    return t, gyr, acc, mag, mag_hi.astype(np.int64), gps, gps_hi.astype(np.int64), sat
 
 
 def counters(s) -> dict:

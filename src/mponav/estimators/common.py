@@ -13,9 +13,12 @@ __all__ = [
     "apply_mag_cal",
     "calibrated_log",
     "calibrated_mag_sigma",
+    "imu_saturation",
     "prepare_run",
     "progress_chunks",
     "resolve_declination",
+    "saturation_mask",
+    "saturation_notes",
     "stream_notes",
 ]
 
@@ -142,7 +145,151 @@ def prepare_run(params, log, mag_cal=None):
         params, tol_note = heading_cal_tolerances(params, mag_cal)
         if tol_note:
             notes.append(tol_note)
+    if getattr(params, "gyro_range_rad_s", None) is not None:  # the AHRS (not the INS)
+        sat = imu_saturation(log, params)
+        if sat["gyr_mask"].any() or sat["acc_mask"].any():
+            import copy
+
+            notes += saturation_notes(sat)
+            log = copy.copy(log)
+            log.imu_saturation = saturation_array(log, sat)
     return params, notes, log
+
+
+# ---- sensor saturation -------------------------------------------------------------------
+#: from the data: a run of at least this many samples pinned at one value at an axis's
+#: extreme (within :data:`SAT_RTOL` of it) is a saturation
+SAT_MIN_RUN = 3
+SAT_RTOL = 1e-6
+#: ... counted only at an extreme of at least this size: no real gyro or accelerometer
+#: clips lower (the smallest ranges are ±75..125 °/s and ±2 g), while the quantised noise
+#: of a still IMU, or a flat peak of a slow motion (BROAD quantises at 0.06 °/s and holds
+#: 2 equal samples at many peaks), repeats its extremes
+SAT_MIN_GYRO_RAD_S = math.radians(60.0)
+SAT_MIN_ACC_M_S2 = 1.2 * 9.80665
+#: ... and only on a side whose extreme is at least this fraction of the axis's largest
+#: |value| (a sensor's range is symmetric; a bias removed after clipping shifts the sides)
+SAT_SIDE_FRACTION = 0.8
+#: with a range given, every sample at or beyond ``(1 − this) × range`` is saturated
+SAT_RANGE_RTOL = 1e-3
+
+
+def _repeats(*arrays) -> np.ndarray:
+    """True where a sample repeats the previous one on every channel (a sample-and-hold
+    of a lost packet, not a pinned axis: it neither makes nor breaks a saturated run)."""
+    x = np.hstack([np.asarray(a, float) for a in arrays])
+    rep = np.zeros(len(x), dtype=bool)
+    if len(x) > 1:
+        rep[1:] = (x[1:] == x[:-1]).all(axis=1)
+    return rep
+
+
+def saturation_mask(x, range_=float("nan"), *, floor=0.0, repeats=None,
+                    min_run=SAT_MIN_RUN, rtol=SAT_RTOL):
+    """Saturated samples of a 3-axis sensor ``x`` (N, 3).
+
+    ``range_`` finite and > 0: every sample with ``|x| >= (1 − SAT_RANGE_RTOL) range_``
+    (inf: none).  NaN or 0: found from the data, per axis and side: the side's extreme
+    (largest ``+x`` or ``−x``) is a clip value when at least ``min_run`` consecutive samples
+    sit within ``rtol`` of it (samples flagged in ``repeats`` are skipped over, not counted),
+    it is at least ``floor`` and at least :data:`SAT_SIDE_FRACTION` of the axis's largest
+    |value|; every sample at that value is then saturated.
+
+    Returns ``(mask (N, 3) bool, clip (3, 2))``: ``clip[i, 0]`` / ``clip[i, 1]`` the
+    |value| at which axis i is pinned on its + / − side (0: not saturated there)."""
+    x = np.asarray(x, dtype=float)
+    n = len(x)
+    mask = np.zeros((n, 3), dtype=bool)
+    clip = np.zeros((3, 2))
+    if n == 0:
+        return mask, clip
+    range_ = float(range_)
+    with np.errstate(invalid="ignore"):
+        if range_ > 0:  # given (inf: never saturated)
+            lim = (1.0 - SAT_RANGE_RTOL) * range_
+            for i in range(3):
+                for side, sg in enumerate((1.0, -1.0)):
+                    v = sg * x[:, i]
+                    at = v >= lim
+                    if at.any():
+                        mask[:, i] |= at
+                        clip[i, side] = float(np.max(v[at]))
+            return mask, clip
+        rep = np.zeros(n, dtype=bool) if repeats is None else np.asarray(repeats, dtype=bool)
+        for i in range(3):
+            a = np.abs(x[:, i])
+            if not np.isfinite(a).any():
+                continue
+            amax = float(np.nanmax(a))
+            for side, sg in enumerate((1.0, -1.0)):
+                v = sg * x[:, i]
+                m = float(np.nanmax(v))
+                if not (m >= floor and m > 0 and m >= SAT_SIDE_FRACTION * amax):
+                    continue
+                at = v >= m - rtol * m
+                idx = np.flatnonzero(at)
+                starts = np.r_[0, np.flatnonzero(np.diff(idx) > 1) + 1]
+                counted = np.add.reduceat((~rep[idx]).astype(np.int64), starts)
+                if counted.max() >= min_run:
+                    mask[:, i] |= at
+                    clip[i, side] = m
+    return mask, clip
+
+
+def imu_saturation(log, params) -> dict:
+    """Saturated gyro and accelerometer samples of ``log.imu``: :func:`saturation_mask`
+    with ``params.gyro_range_rad_s`` / ``params.acc_range_m_s2`` (NaN or 0: from the data).
+    Returns ``{"gyr_mask", "gyr_clip", "acc_mask", "acc_clip"}``."""
+    imu = log.imu
+    rep = _repeats(imu.gyr_b, imu.acc_b)
+    gm, gc = saturation_mask(imu.gyr_b, params.gyro_range_rad_s, floor=SAT_MIN_GYRO_RAD_S,
+                             repeats=rep)
+    am, ac = saturation_mask(imu.acc_b, params.acc_range_m_s2, floor=SAT_MIN_ACC_M_S2,
+                             repeats=rep)
+    return {"gyr_mask": gm, "gyr_clip": gc, "acc_mask": am, "acc_clip": ac}
+
+
+def saturation_array(log, sat) -> np.ndarray:
+    """The kernels' per-sample saturation (N, 4): columns 0-2 the |gyro| (rad/s) of each
+    saturated axis (0 where the axis is not saturated), column 3 1 where any accelerometer
+    axis is saturated.  (:func:`mponav.estimators.ahrs_core.stream_arrays` hands it on.)"""
+    out = np.zeros((len(log.imu), 4))
+    out[:, 0:3] = np.where(sat["gyr_mask"], np.abs(log.imu.gyr_b), 0.0)
+    out[:, 3] = sat["acc_mask"].any(axis=1)
+    return out
+
+
+def _clip_text(clip, scale, unit) -> str:
+    """``"axis x at ±250 °/s, z at +245 °/s"`` from a (3, 2) clip table."""
+    parts = []
+    for i, name in enumerate("xyz"):
+        hi, lo = clip[i] * scale
+        if hi == 0 and lo == 0:
+            continue
+        fmt = (lambda v: f"{v:.0f}") if max(hi, lo) >= 100 else (lambda v: f"{v:.3g}")
+        if hi > 0 and lo > 0 and fmt(hi) == fmt(lo):
+            val = f"±{fmt(hi)}"
+        else:
+            sides = (f"+{fmt(hi)}" if hi else "", f"−{fmt(lo)}" if lo else "")
+            val = "/".join(s for s in sides if s)
+        parts.append(f"{name} at {val} {unit}")
+    return "axis " + ", ".join(parts)
+
+
+def saturation_notes(sat) -> list[str]:
+    """The notes on saturated samples (:func:`imu_saturation`), one per sensor."""
+    notes = []
+    for key, what, scale, unit, how in (
+        ("gyr", "gyro", math.degrees(1.0), "°/s", "the gyro was trusted less there"),
+        ("acc", "accelerometer", 1.0, "m/s²",
+         "those samples were left out of the gravity reference"),
+    ):
+        rows = sat[f"{key}_mask"].any(axis=1)
+        n = int(rows.sum())
+        if n:
+            notes.append(f"{what} saturated on {n} samples ({100.0 * n / len(rows):.1f} %; "
+                         f"{_clip_text(sat[f'{key}_clip'], scale, unit)}): {how}")
+    return notes
 
 
 #: Disturbance tolerances (norm fraction, dip rad) used with a heading-only calibration.

@@ -9,6 +9,12 @@ Kalman algebra: discrete propagation ``P ← Φ P Φᵀ + Q_d`` with ``Φ = I + 
 F² = 0) and ``Q_d`` the exact integral for constant ``C_nb`` over the step; updates in
 Joseph form with a linear solve (no explicit inverse of S); a soft χ² gate scales R by
 NIS/gate when the normalised innovation is too large.
+
+A saturated gyro (found by :func:`mponav.estimators.common.imu_saturation`, handed in as the
+last array of :func:`ahrs_core.stream_arrays`) is still integrated at its clipped rate, but
+every such sample adds ``(SAT_SIGMA_FACTOR · clip · dt)²`` to the attitude variance about its
+axis (:func:`saturation_noise`), so gravity and the magnetometer take over; the specific-force
+low-pass restarts after it.  Saturated accelerometer samples are left out of gravity.
 """
 
 from __future__ import annotations
@@ -48,6 +54,20 @@ def ekf_predict(P, C_nb, dt, p):
     P[0:3, 3:6] = B2
     P[3:6, 0:3] = B2.T
     P[3:6, 3:6] = D
+
+
+@njit(cache=True)
+def saturation_noise(P, C_nb, rate_sat, dt):
+    """A saturated gyro sample: the true rate about body axis i is at least the clip value
+    ``rate_sat[i]`` (> 0 on a saturated axis) by an unknown excess.  The attitude error then
+    gains the variance ``(SAT_SIGMA_FACTOR · rate_sat[i] · dt)²`` about that axis (in NED:
+    ``C e_i``), so gravity and the magnetometer take over while it lasts."""
+    for i in range(3):
+        if rate_sat[i] > 0.0:
+            v = (core.SAT_SIGMA_FACTOR * rate_sat[i] * dt) ** 2
+            for a in range(3):
+                for b in range(3):
+                    P[a, b] += v * C_nb[a, i] * C_nb[b, i]
 
 
 @njit(cache=True)
@@ -108,8 +128,8 @@ def _heading_reset(s, P, p, nu, r, source=core.YAW_FROM_MAG):
 
 
 @njit(cache=True)
-def ekf_init(s, P, p, t, gyr, acc, mags, gps):
-    core.core_init(s, p, t, gyr, acc, mags, gps)
+def ekf_init(s, P, p, t, gyr, acc, mags, gps, sat):
+    core.core_init(s, p, t, gyr, acc, mags, gps, sat)
     P[:, :] = 0.0
     yaw_sig = p[core.P_P0_YAW] if s[core.S_YAW_OK] > 0 else math.pi
     for i in range(2):
@@ -120,16 +140,20 @@ def ekf_init(s, P, p, t, gyr, acc, mags, gps):
 
 
 @njit(cache=True)
-def ekf_step(s, P, p, t, gyr, acc, mags, gps):
+def ekf_step(s, P, p, t, gyr, acc, mags, gps, sat):
     """One IMU sample with the magnetometer and GPS rows that arrived since the last one.
 
-    ``mags`` (M, 3); ``gps`` (G, 6) rows ``t, vn, ve, vd, course, speed``."""
+    ``mags`` (M, 3); ``gps`` (G, 6) rows ``t, vn, ve, vd, course, speed``; ``sat`` (4,)
+    this sample's saturation (:func:`ahrs_core.stream_arrays`)."""
     if s[core.S_INIT] == 0.0:
-        ekf_init(s, P, p, t, gyr, acc, mags, gps)
+        ekf_init(s, P, p, t, gyr, acc, mags, gps, sat)
         return
     dt, C = core.core_propagate(s, t, gyr)
+    rate_sat, _ = core.core_saturation(s, sat)
     core.course_accumulate(s, p, C, acc, dt)
     ekf_predict(P, C, dt, p)
+    if core.saturated(rate_sat):
+        saturation_noise(P, C, rate_sat, dt)
     for i in range(gps.shape[0]):
         core.core_gps_fix(s, gps[i, 0], gps[i, 1:4], C)
         if core.course_ok(s, p, gps[i, 5]):
@@ -143,10 +167,12 @@ def ekf_step(s, P, p, t, gyr, acc, mags, gps):
             s[core.S_N_COURSE] += 1.0
             s[core.S_N_COURSE_GATED] += 1.0 if gated else 0.0
             C = core.apply_correction(s, p, dx)
-    if core.core_acc_ready(s, p, acc):
+    if core.core_acc_ready(s, p, acc, sat[3]):
         n_block = s[core.S_ACC_N]
         nu, H, r, dta, _ = core.gravity_innovation(s, p, t, C)
         dx, gated = kf_update(P, nu, H, r, p[core.P_GATE_ACC])
+        if not gated:
+            core.sat_tilt_back(s, core.SAT_RECOVER_NONE)
         s[core.S_N_ACC] += 1.0
         s[core.S_N_ACC_GATED] += 1.0 if gated else 0.0
         C = core.apply_correction(s, p, dx)
@@ -173,11 +199,13 @@ def ekf_step(s, P, p, t, gyr, acc, mags, gps):
 
 
 @njit(cache=True)
-def ekf_run_kernel(s, P, p, t, gyr, acc, mag, mag_hi, gps, gps_hi, k0, k1, q_out, b_out, pd_out):
+def ekf_run_kernel(s, P, p, t, gyr, acc, mag, mag_hi, gps, gps_hi, sat, k0, k1, q_out, b_out,
+                   pd_out):
     for k in range(k0, k1):
         m_lo = mag_hi[k - 1] if k > 0 else 0
         g_lo = gps_hi[k - 1] if k > 0 else 0
-        ekf_step(s, P, p, t[k], gyr[k], acc[k], mag[m_lo : mag_hi[k]], gps[g_lo : gps_hi[k]])
+        ekf_step(s, P, p, t[k], gyr[k], acc[k], mag[m_lo : mag_hi[k]], gps[g_lo : gps_hi[k]],
+                 sat[k])
         q_out[k] = s[core.S_Q : core.S_Q + 4]
         b_out[k] = s[core.S_B : core.S_B + 3]
         for i in range(6):
@@ -212,8 +240,9 @@ class EkfAhrs:
         """One IMU sample (rad/s, m/s²); ``mag_b`` (3,) or (M, 3) samples that arrived since
         the previous IMU sample; ``gps`` rows ``(t, vn, ve, vd)`` likewise.  Returns ``q_wxyz``."""
         mags = np.zeros((0, 3)) if mag_b is None else np.atleast_2d(np.asarray(mag_b, float))
-        ekf_step(self.state, self.P, self._p, float(t), np.asarray(gyr_b, float),
-                 np.asarray(acc_b, float), np.ascontiguousarray(mags), _gps_rows(gps))
+        gyr_b, acc_b = np.asarray(gyr_b, float), np.asarray(acc_b, float)
+        ekf_step(self.state, self.P, self._p, float(t), gyr_b, acc_b, np.ascontiguousarray(mags),
+                 _gps_rows(gps), _step_saturation(self.params, gyr_b, acc_b))
         return self.state[core.S_Q : core.S_Q + 4].copy()
 
     def run(self, log, *, progress=False, mag_cal=None) -> Estimate:
@@ -240,6 +269,21 @@ class EkfAhrs:
         )
 
 
+def _step_saturation(params, gyr_b, acc_b) -> np.ndarray:
+    """A streamed sample's saturation row: only from a given ``gyro_range_rad_s`` /
+    ``acc_range_m_s2`` (finding it from the data needs the whole log)."""
+    from mponav.estimators.common import saturation_mask
+
+    row = np.zeros(4)
+    g, a = params.gyro_range_rad_s, params.acc_range_m_s2
+    if g > 0:
+        m, _ = saturation_mask(gyr_b.reshape(1, 3), g)
+        row[0:3] = np.where(m[0], np.abs(gyr_b), 0.0)
+    if a > 0:
+        row[3] = float(saturation_mask(acc_b.reshape(1, 3), a)[0].any())
+    return row
+
+
 def _gps_rows(gps) -> np.ndarray:
     """Streaming GPS input ``(t, vn, ve, vd)`` rows → kernel rows with course and speed."""
     if gps is None:
@@ -259,9 +303,12 @@ def ekf_reference_run(log, params: AhrsParams | None = None) -> np.ndarray:
     Python (``.py_func``).  Slow; the tests compare the compiled kernel against it."""
     from mponav.models import ahrs as m
 
+    from mponav.estimators.common import imu_saturation, saturation_array
+
     params = params or AhrsParams()
     p = params.to_array()
-    t, gyr, acc, mag, mag_hi, gps, gps_hi = core.stream_arrays(log)
+    sat = saturation_array(log, imu_saturation(log, params))
+    t, gyr, acc, mag, mag_hi, gps, gps_hi, sat = core.stream_arrays(log, sat)
     s = core.new_state()
     P = np.zeros((6, 6))
     out = np.empty((len(t), 4))
@@ -289,10 +336,11 @@ def ekf_reference_run(log, params: AhrsParams | None = None) -> np.ndarray:
         mags = mag[(mag_hi[k - 1] if k else 0) : mag_hi[k]]
         rows = gps[(gps_hi[k - 1] if k else 0) : gps_hi[k]]
         if s[core.S_INIT] == 0.0:
-            ekf_init.py_func(s, P, p, t[k], gyr[k], acc[k], mags, rows)
+            ekf_init.py_func(s, P, p, t[k], gyr[k], acc[k], mags, rows, sat[k])
             out[k] = s[0:4]
             continue
         dt, C = core.core_propagate.py_func(s, t[k], gyr[k])
+        rate_sat, _ = core.core_saturation.py_func(s, sat[k])
         core.course_accumulate.py_func(s, p, C, acc[k], dt)
         Phi = np.eye(6)
         Phi[0:3, 3:6] = -C * dt
@@ -303,6 +351,8 @@ def ekf_reference_run(log, params: AhrsParams | None = None) -> np.ndarray:
         Qd[3:6, 3:6] = qb * dt * np.eye(3)
         P[:] = Phi @ P @ Phi.T + Qd
         P[:] = 0.5 * (P + P.T)
+        if (rate_sat > 0).any():  # a saturated gyro: the unknown excess rate, about its axes
+            P[0:3, 0:3] += C @ np.diag((core.SAT_SIGMA_FACTOR * rate_sat * dt) ** 2) @ C.T
         for row in rows:
             core.core_gps_fix.py_func(s, row[0], row[1:4], C)
             if core.course_ok.py_func(s, p, row[5]):
@@ -314,10 +364,12 @@ def ekf_reference_run(log, params: AhrsParams | None = None) -> np.ndarray:
                 if core.first_course.py_func(s, p):
                     _widen_yaw.py_func(P, p)
                 C, _ = update(np.array([nu]), H, r, p[core.P_GATE_HEADING])
-        if core.core_acc_ready.py_func(s, p, acc[k]):
+        if core.core_acc_ready.py_func(s, p, acc[k], sat[k, 3]):
             n_block = s[core.S_ACC_N]
             nu, H, r, dta, _ = core.gravity_innovation.py_func(s, p, t[k], C)
-            C, _ = update(nu, H, r, p[core.P_GATE_ACC])
+            C, gated = update(nu, H, r, p[core.P_GATE_ACC])
+            if not gated:
+                core.sat_tilt_back.py_func(s, core.SAT_RECOVER_NONE)
             if core.at_rest.py_func(s, p, t[k]):
                 nu, H, r = core.zero_rate_innovation.py_func(s, p, dta, n_block)
                 C, _ = update(nu, H, r, 1e300)

@@ -27,6 +27,13 @@ returns after a gap (``reacquire_*``): a fixed gain has no memory of the initial
 uncertainty and would converge on the slow time constants of the steady design.  The
 schedule ends on the paper's gain (σ = 0); ``mpo-paper`` (:class:`MpoPaperAhrs`) never
 uses it.  See ``docs/mpo_equations.md``.
+
+Saturated gyro.  The observer has no covariance to widen while a gyro axis is pinned at its
+range (:func:`mponav.estimators.common.imu_saturation`): when a saturated run ends the
+start-up schedule restarts (σ₀ = ``startup_margin``); from the first saturated sample the
+gravity and heading gates stay open and the specific-force low-pass restarts until a gravity
+innovation is back inside its gate; then the next accepted magnetometer sample re-aligns
+the heading outright when it is more than ``ahrs_core.SAT_REALIGN_RAD`` (30°) off.
 """
 
 from __future__ import annotations
@@ -252,8 +259,8 @@ def _cap(dt, nominal, factor):
 
 
 @njit(cache=True)
-def mpo_init(s, gs, p, mp, t, gyr, acc, mags, gps):
-    core.core_init(s, p, t, gyr, acc, mags, gps)
+def mpo_init(s, gs, p, mp, t, gyr, acc, mags, gps, sat):
+    core.core_init(s, p, t, gyr, acc, mags, gps, sat)
     gs[G_T0] = t
     gs[G_MARGIN_AMP] = mp[M_MARGIN0]
     gs[G_T_COURSE_LAST] = -np.inf
@@ -262,12 +269,25 @@ def mpo_init(s, gs, p, mp, t, gyr, acc, mags, gps):
 
 
 @njit(cache=True)
-def mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps):
+def _saturation_restart(s, gs, mp):
+    """A run of saturated gyro samples just ended: the attitude was propagated with a rate
+    short of the true one by an unknown amount (this observer has no covariance to say so),
+    so the start-up schedule restarts (unless the one running now is still stronger)."""
+    if current_margin(s, gs, mp) - mp[M_MARGIN_SS] < mp[M_MARGIN0]:
+        gs[G_T0] = s[core.S_T]
+        gs[G_MARGIN_AMP] = mp[M_MARGIN0]
+
+
+@njit(cache=True)
+def mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps, sat):
     """One IMU sample; the same order of operations as :func:`ekf_step`."""
     if s[core.S_INIT] == 0.0:
-        mpo_init(s, gs, p, mp, t, gyr, acc, mags, gps)
+        mpo_init(s, gs, p, mp, t, gyr, acc, mags, gps, sat)
         return
     dt, C = core.core_propagate(s, t, gyr)
+    _, sat_ended = core.core_saturation(s, sat)
+    if sat_ended:
+        _saturation_restart(s, gs, mp)
     core.course_accumulate(s, p, C, acc, dt)
     for i in range(gps.shape[0]):
         core.core_gps_fix(s, gps[i, 0], gps[i, 1:4], C)
@@ -293,12 +313,17 @@ def mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps):
             s[core.S_N_COURSE] += 1.0
             s[core.S_N_COURSE_GATED] += 1.0 if scale > 1.0 else 0.0
             C = _correct(s, p, Lt, 4, 1, np.array([nu]), _cap(dtc, mp[M_DT_GPS], mp[M_DT_CAP]), 1.0 / scale, C)
-    if core.core_acc_ready(s, p, acc):
+    if core.core_acc_ready(s, p, acc, sat[3]):
         n_block = s[core.S_ACC_N]
         nu, H, r, dta, f_n = core.gravity_innovation(s, p, t, C)
         gs[G_FN_NOW : G_FN_NOW + 3] = f_n
         r_nom = p[core.P_SIG_ACC] ** 2
         scale = core.gate_scale(nu @ nu / r, p[core.P_GATE_ACC])
+        if s[core.S_SAT_RECOVER] == core.SAT_RECOVER_TILT:
+            # after a saturated gyro the tilt may be far off: no gate until it is back
+            if scale == 1.0:
+                s[core.S_SAT_RECOVER] = core.SAT_RECOVER_HEADING
+            scale = 1.0
         s[core.S_N_ACC] += 1.0
         s[core.S_N_ACC_GATED] += 1.0 if scale > 1.0 else 0.0
         # adaptive R and the soft gate enter as a weight r_nom / (r · scale) on the gain
@@ -321,20 +346,32 @@ def mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps):
                 C = model.dcm_from_quat(s[core.S_Q : core.S_Q + 4])
                 continue
             scale = core.gate_scale(nu * nu / r, p[core.P_GATE_HEADING])
+            if s[core.S_SAT_RECOVER] == core.SAT_RECOVER_TILT:
+                scale = 1.0  # after a saturated gyro: no gate until the tilt is back
+            elif s[core.S_SAT_RECOVER] == core.SAT_RECOVER_HEADING:
+                # the tilt is back: a heading still far off is re-aligned outright
+                s[core.S_SAT_RECOVER] = core.SAT_RECOVER_NONE
+                if abs(nu) > core.SAT_REALIGN_RAD:
+                    core.yaw_reset(s, nu, s[core.S_YAW_OK])
+                    s[core.S_N_SAT_REALIGN] += 1.0
+                    C = model.dcm_from_quat(s[core.S_Q : core.S_Q + 4])
+                    continue
             s[core.S_N_MAG] += 1.0
             s[core.S_N_MAG_GATED] += 1.0 if scale > 1.0 else 0.0
             C = _correct(s, p, Lt, 3, 1, np.array([nu]), _cap(dtm, mp[M_DT_MAG], mp[M_DT_CAP]), 1.0 / scale, C)
 
 
 @njit(cache=True)
-def mpo_run_kernel(s, gs, Lt, p, mp, t, gyr, acc, mag, mag_hi, gps, gps_hi, k0, k1, q_out, b_out):
+def mpo_run_kernel(s, gs, Lt, p, mp, t, gyr, acc, mag, mag_hi, gps, gps_hi, sat, k0, k1, q_out,
+                   b_out):
     """Run samples k0..k1-1; stop early (returning k) when sample k needs a new gain."""
     for k in range(k0, k1):
         if mpo_needs_gain(s, gs, mp):
             return k
         m_lo = mag_hi[k - 1] if k > 0 else 0
         g_lo = gps_hi[k - 1] if k > 0 else 0
-        mpo_step(s, gs, Lt, p, mp, t[k], gyr[k], acc[k], mag[m_lo : mag_hi[k]], gps[g_lo : gps_hi[k]])
+        mpo_step(s, gs, Lt, p, mp, t[k], gyr[k], acc[k], mag[m_lo : mag_hi[k]], gps[g_lo : gps_hi[k]],
+                 sat[k])
         q_out[k] = s[core.S_Q : core.S_Q + 4]
         b_out[k] = s[core.S_B : core.S_B + 3]
     return k1
@@ -494,13 +531,15 @@ class MpoAhrs:
 
     def step(self, t: float, gyr_b, acc_b, mag_b=None, gps=None) -> np.ndarray:
         """One IMU sample; arguments as :meth:`mponav.estimators.ekf.EkfAhrs.step`."""
-        from mponav.estimators.ekf import _gps_rows
+        from mponav.estimators.ekf import _gps_rows, _step_saturation
 
         if mpo_needs_gain(self.state, self.gain_state, self._mp):
             self._update_gain(self.params)
         mags = np.zeros((0, 3)) if mag_b is None else np.atleast_2d(np.asarray(mag_b, float))
-        mpo_step(self.state, self.gain_state, self.Lt, self._p, self._mp, float(t),
-                 np.asarray(gyr_b, float), np.asarray(acc_b, float), np.ascontiguousarray(mags), _gps_rows(gps))
+        gyr_b, acc_b = np.asarray(gyr_b, float), np.asarray(acc_b, float)
+        mpo_step(self.state, self.gain_state, self.Lt, self._p, self._mp, float(t), gyr_b, acc_b,
+                 np.ascontiguousarray(mags), _gps_rows(gps),
+                 _step_saturation(self.params.ahrs, gyr_b, acc_b))
         return self.state[core.S_Q : core.S_Q + 4].copy()
 
     def _start(self, log, mag_cal):
@@ -577,7 +616,7 @@ def mpo_reference_run(log, params: MpoParams | None = None) -> np.ndarray:
     chunked kernel against it (same quaternions to rounding)."""
     est = MpoAhrs(params)
     used, _, arrays = est._start(log, None)
-    t, gyr, acc, mag, mag_hi, gps, gps_hi = arrays
+    t, gyr, acc, mag, mag_hi, gps, gps_hi, sat = arrays
     out = np.empty((len(t), 4))
     for k in range(len(t)):
         if mpo_needs_gain.py_func(est.state, est.gain_state, est._mp):
@@ -585,6 +624,6 @@ def mpo_reference_run(log, params: MpoParams | None = None) -> np.ndarray:
         m_lo = mag_hi[k - 1] if k > 0 else 0
         g_lo = gps_hi[k - 1] if k > 0 else 0
         mpo_step.py_func(est.state, est.gain_state, est.Lt, est._p, est._mp, t[k], gyr[k], acc[k],
-                         mag[m_lo : mag_hi[k]], gps[g_lo : gps_hi[k]])
+                         mag[m_lo : mag_hi[k]], gps[g_lo : gps_hi[k]], sat[k])
         out[k] = est.state[core.S_Q : core.S_Q + 4]
     return out
