@@ -10,26 +10,15 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_cli import one_line_error, run_cli  # the suite's CLI helpers
 
-from mponav.cli import main as cli
-from mponav.errors import ConfigError, LogFormatError
+from mponav.errors import ConfigError
 from mponav.io import read_log, write_native
 from mponav.rotation import C_nb_from_euler, q_wxyz_from_euler
 
 # ---- helpers ------------------------------------------------------------------------------------
 
 
-def run_cli(capsys, *argv):
-    code = cli.main([str(a) for a in argv])
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def one_line_error(err: str) -> str:
-    lines = [l for l in err.splitlines() if l.startswith("mponav: error:")]
-    assert len(lines) == 1, err
-    assert "Traceback" not in err
-    return lines[0]
 
 
 def _fmt(x: float) -> str:
@@ -383,15 +372,9 @@ heading = "magnetic"
 
 @pytest.fixture(scope="module")
 def neu_file():
-    from mponav.io.datadir import data_dir
+    from test_mag_calibration import neu_path
 
-    try:
-        p = data_dir() / "neu-car-circles" / "data_going_in_circles.csv"
-    except LogFormatError as exc:
-        pytest.skip(f"no data directory: {exc}")
-    if not p.is_file():
-        pytest.skip(f"{p} is absent (the NEU car-circles file of the shared data)")
-    return p
+    return neu_path()
 
 
 def test_neu_file_through_a_column_map(neu_file, tmp_path, capsys):
