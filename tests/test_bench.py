@@ -231,6 +231,7 @@ def test_cli_bench(short_data_dir, tmp_path, capsys):
     assert rc == 0, cap.err
     assert "mean over 1 trial(s)" in cap.out
     assert f"data: {short_data_dir}" in cap.err
+    assert "bench: 1/1 runs" in cap.err  # off a terminal: progress lines, not silence
     assert json.loads(out.read_text())["trials"]
     rc = main(["bench", "broad", "--data", str(tmp_path), "--methods", "ekf"])
     cap = capsys.readouterr()

@@ -536,3 +536,39 @@ def test_columns_option_implies_generic_csv_on_convert(capsys, tmp_path):
     log = read_log(tmp_path / "native")
     np.testing.assert_allclose(log.imu.gyr_b[:, 2], -np.radians(0.1), rtol=1e-9)
     np.testing.assert_allclose(log.imu.acc_b[:, 2], -9.80665, rtol=1e-9)
+
+
+# ---- command-line wording: options, not keyword arguments --------------------------------
+
+def test_cli_messages_name_options_not_keyword_arguments(capsys, tmp_path):
+    from mponav.io import write_native
+    from mponav.sim import simulate
+
+    log = simulate("car", seed=0, duration_s=5.0)
+    write_native(log, tmp_path / "log")
+    # converting onto an existing log: the option to pass, not overwrite=True
+    code, _, err = run_cli(capsys, "convert", tmp_path / "log", tmp_path / "log")
+    assert code == 2 and "--overwrite" in one_line_error(err) and "overwrite=True" not in err
+    # a folder with a GPS file but no imu.csv: what is missing, and --format
+    only_gps = tmp_path / "only-gps"
+    only_gps.mkdir()
+    (only_gps / "gps.csv").write_text((tmp_path / "log" / "gps.csv").read_text())
+    code, _, err = run_cli(capsys, "run", only_gps, "-m", "ekf", "-o", tmp_path / "o.csv")
+    line = one_line_error(err)
+    assert code == 2 and "no imu.csv" in line and "--format F" in line and "format=" not in line
+    # a file format named for a folder
+    code, _, err = run_cli(capsys, "run", tmp_path / "log", "-f", "ulog", "-m", "ekf", "-o", tmp_path / "o.csv")
+    assert code == 2 and "is a folder; format 'ulog' reads one file" in one_line_error(err)
+    # an empty method list: a plain reason, not argparse's "invalid _methods_list value"
+    code, _, err = run_cli(capsys, "compare", tmp_path / "log", "-m", "")
+    assert code == 2 and "give at least one method name" in err and "_methods_list" not in err
+
+
+def test_help_lists_the_formats_and_the_methods(capsys):
+    from mponav.estimators import METHODS
+    from mponav.io import FORMATS
+
+    code, out, _ = run_cli(capsys, "run", "--help")
+    flat = " ".join(out.split())
+    assert code == 0
+    assert all(f in flat for f in FORMATS) and all(m in flat.replace("- ", "-") for m in METHODS)

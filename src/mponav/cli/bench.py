@@ -62,12 +62,21 @@ def handler(args, ui) -> int:
 
 
 class _Bar:
-    """A tqdm bar over the runs on stderr (none when quiet or stderr is not a terminal)."""
+    """A tqdm bar over the runs on stderr when it is a terminal; off a terminal (a CI log, a
+    pipe) one plain line per finished run at most every ``LINE_EVERY_S`` seconds, so a long
+    bench is never silent; nothing when quiet."""
+
+    LINE_EVERY_S = 5.0
 
     def __init__(self, ui, total: int):
+        import time
+
         self.ui = ui
         self.bar = None
-        if not ui.quiet and getattr(ui.err, "isatty", lambda: False)():
+        self.lines = not ui.quiet and not getattr(ui.err, "isatty", lambda: False)()
+        self._clock = time.monotonic
+        self._t0 = self._last = self._clock()
+        if not ui.quiet and not self.lines:
             from tqdm import tqdm
 
             self.bar = tqdm(total=total, unit="run", file=ui.err, leave=False, dynamic_ncols=True)
@@ -76,6 +85,12 @@ class _Bar:
         if self.bar is not None:
             self.bar.set_description(label, refresh=False)
             self.bar.update(done - self.bar.n)
+        elif self.lines and done > 0:
+            now = self._clock()
+            if done == total or now - self._last >= self.LINE_EVERY_S:
+                self._last = now
+                print(f"bench: {done}/{total} runs ({label}, {now - self._t0:.0f} s)",
+                      file=self.ui.err, flush=True)
 
     def write(self, text: str) -> None:
         if self.bar is not None:

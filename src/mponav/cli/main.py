@@ -100,10 +100,18 @@ class Ui:
 
 # ---- shared steps ------------------------------------------------------------------------
 
+def _method_names() -> list[str]:
+    """Every method name (the optional peers too: an absent one says how to install it)."""
+    from mponav.estimators import METHODS
+
+    return list(METHODS)
+
+
 def _methods_list(text: str) -> list[str]:
     names = [m.strip() for m in text.split(",") if m.strip()]
-    if not names:
-        raise ConfigError("--methods: give at least one method name, e.g. --methods ekf,mpo")
+    if not names:  # an argparse type error: its message is shown as it is
+        raise argparse.ArgumentTypeError(
+            "give at least one method name, e.g. --methods ekf,mpo")
     return list(dict.fromkeys(names))  # keep order, drop repeats
 
 
@@ -501,8 +509,11 @@ class _ColumnMapAction(argparse.Action):
 
 
 def _add_format(p):
+    from mponav.io import FORMATS
+
     p.add_argument("--format", "-f", dest="format", default=None, metavar="F",
-                   help="input format (default: detected from the file or folder)")
+                   help="input format, one of " + ", ".join(FORMATS)
+                   + " (default: detected from the file or folder)")
     p.add_argument("--opt", type=_reader_option, action="append", default=[],
                    metavar="KEY=VALUE",
                    help="reader option, repeatable (e.g. --opt dot=1, --opt gps_rate_hz=1); "
@@ -644,7 +655,8 @@ OUT_FORMATS = ("csv", "tum", "kml", "gpx")
 
 def _add_run(p):
     p.add_argument("log", metavar="LOG", help="log file or folder")
-    p.add_argument("--method", "-m", required=True, help="estimator name (e.g. ekf, mpo)")
+    p.add_argument("--method", "-m", required=True,
+                   help="estimator name, one of " + ", ".join(_method_names()))
     p.add_argument("--out", "-o", required=True, metavar="FILE",
                    help="output file: CSV t_s,roll_deg,pitch_deg,yaw_deg,qw,qx,qy,qz (body→NED; an "
                         "INS adds lat_deg,lon_deg,alt_m,vn_mps,ve_mps,vd_mps), then heading_true "
@@ -701,7 +713,7 @@ def _out_format(path) -> str:
 def _add_compare(p):
     p.add_argument("log", metavar="LOG", help="log file or folder with a reference attitude")
     p.add_argument("--methods", "-m", required=True, type=_methods_list, metavar="M1[,M2,...]",
-                   help="comma-separated estimator names")
+                   help="comma-separated estimator names, of " + ", ".join(_method_names()))
     p.add_argument("--json", metavar="FILE", default=None, help="write the metrics as JSON")
     p.add_argument("--plot", metavar="DIR", default=None, help="write PNG figures into DIR")
     p.add_argument("--skip", type=_nonneg_float, default=0.0, metavar="S",
@@ -904,10 +916,22 @@ def _path_args(args) -> list[str]:
     return out
 
 
+#: library wording → the command line's (the library's messages name keyword arguments)
+_CLI_WORDS = (
+    ("(pass overwrite=True to replace them)", "(pass --overwrite to replace them)"),
+    ("pass format= one of", "pass --format F, one of"),
+    ("(for a CSV with your own columns: format='generic-csv', columns=..., units=...)",
+     "(for a CSV with your own columns: --columns MAP.toml, docs/csv_columns.md)"),
+)
+
+
 def _error_text(exc: Exception, args) -> str:
     """One line; an error raised once the log was being read that names no file is prefixed
-    with the log ("LOG: the log has no GPS stream")."""
+    with the log ("LOG: the log has no GPS stream"); keyword-argument wording of the library
+    becomes the option to pass."""
     text = _one_line(exc)
+    for lib, cli_words in _CLI_WORDS:
+        text = text.replace(lib, cli_words)
     if _current_log and not any(p in text for p in _path_args(args)):
         text = f"{_current_log[0]}: {text}"
     return text

@@ -47,6 +47,8 @@ class FormatInfo:
     reader: str
     detector: str | None
     description: str
+    #: True when the format is a folder (its readers take a file inside it too); else one file
+    folder: bool = False
 
     def read_function(self):
         return getattr(importlib.import_module(f"mponav.io.{self.module}"), self.reader)
@@ -61,8 +63,9 @@ FORMATS: dict[str, FormatInfo] = {
     f.name: f
     for f in (
         FormatInfo("native", "native", "read_native", "looks_native",
-                   "folder with imu.csv [mag.csv, gps.csv, reference.csv, meta.json]"),
-        FormatInfo("comma2k19", "comma2k19", "read_comma2k19", "looks_comma2k19", "comma2k19 segment folder"),
+                   "folder with imu.csv [mag.csv, gps.csv, reference.csv, meta.json]", folder=True),
+        FormatInfo("comma2k19", "comma2k19", "read_comma2k19", "looks_comma2k19",
+                   "comma2k19 segment folder", folder=True),
         FormatInfo("broad", "broad", "read_broad", "looks_broad", "BROAD trial (.mat or .hdf5)"),
         FormatInfo("ulog", "ulog", "read_ulog", "looks_ulog", "PX4 ULog (.ulg)"),
         FormatInfo("ardupilot", "ardupilot", "read_ardupilot", "looks_ardupilot",
@@ -73,7 +76,7 @@ FORMATS: dict[str, FormatInfo] = {
                    "NEU EECE 5554 car CSV (VN-100 IMU rows + GPS rows)"),
         FormatInfo("xio-csv", "xio_csv", "read_xio_csv", "looks_xio_csv", "x-io Technologies CSV"),
         FormatInfo("ansfl", "ansfl", "read_ansfl", "looks_ansfl",
-                   "ANSFL quadrotor session folder (Xsens DOT CSV + DJI AirData CSV)"),
+                   "ANSFL quadrotor session folder (Xsens DOT CSV + DJI AirData CSV)", folder=True),
         FormatInfo("generic-csv", "generic_csv", "read_generic_csv", None,
                    "any CSV with columns=..., units=..., frame=..."),
     )
@@ -92,6 +95,9 @@ def detect_format(path) -> str:
     if p.is_dir():
         names = sorted(q.name for q in p.iterdir())
         held = f"; the folder holds {', '.join(names[:6])}{', ...' if len(names) > 6 else ''}"
+        native = {"mag.csv", "gps.csv", "reference.csv", "meta.json"}
+        if native & set(names) and "imu.csv" not in names:
+            held += " but no imu.csv (a native log needs one)"
     raise LogFormatError(
         p,
         "unknown log format; pass format= one of " + ", ".join(FORMATS)
@@ -111,7 +117,10 @@ def read_log(path, format: str | None = None, **opts) -> SensorLog:
         raise ConfigError(f"unknown log format '{format}' (known: {', '.join(FORMATS)})")
     if not Path(path).exists():
         raise LogFormatError(path, "not found")
-    fn = FORMATS[name].read_function()
+    info = FORMATS[name]
+    if Path(path).is_dir() and not info.folder and name != "generic-csv":
+        raise LogFormatError(path, f"is a folder; format '{name}' reads one file ({info.description})")
+    fn = info.read_function()
     params = inspect.signature(fn).parameters
     accepted = [k for k, v in params.items() if v.kind is inspect.Parameter.KEYWORD_ONLY]
     unknown = [k for k in opts if k not in accepted]
