@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import re
 import shutil
 import tempfile
 import warnings
@@ -58,7 +59,11 @@ def check_promise(log_path, code, out, err, caught, out_csv=None) -> None:
         if out_csv is not None:
             a = np.loadtxt(out_csv, delimiter=",", skiprows=1, ndmin=2)
             fin = np.isfinite(a).all(axis=1)
-            assert fin.any() and fin[np.argmax(fin):].all()
+            assert fin.any()
+            # after the start-up, a non-finite row is only an input row the reader dropped,
+            # and the run said how many ("N rows are NaN: the reader dropped their IMU input")
+            said = re.search(r"(\d+) rows? (?:is|are) NaN: the reader dropped", err)
+            assert int((~fin[np.argmax(fin):]).sum()) <= (int(said.group(1)) if said else 0), err
 
 
 @pytest.fixture(scope="module")

@@ -313,3 +313,31 @@ def test_a_zero_magnetometer_field_is_no_measurement(method):
     sanitize(log)
     assert len(log.mag) == n - 3
     assert any("3 magnetometer samples reading a zero field dropped" in m for m in log.meta["notes"])
+
+
+def test_run_writes_one_row_per_input_imu_row_for_a_native_log(capsys, tmp_path):
+    """Rows the reader drops for their values (non-finite, implausible) are NaN rows of the
+    output at their times, so that output row i is input row i (every reader: log.sanitize
+    keeps their times in meta["imu_dropped_t"])."""
+    from mponav.io import write_native
+    from mponav.sim import simulate
+
+    write_native(simulate("car", seed=0, duration_s=5.0), tmp_path / "log")
+    imu = tmp_path / "log" / "imu.csv"
+    lines = imu.read_text().splitlines()
+    n_in = len(lines) - 1
+    for row, col, text in ((101, 2, "nan"), (201, 4, "1e9")):
+        f = lines[row].split(",")
+        f[col] = text
+        lines[row] = ",".join(f)
+    imu.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "o.csv"
+    code, _, err = run_cli(capsys, "run", tmp_path / "log", "-m", "ekf", "-o", out)
+    assert code == 0, err
+    data = np.genfromtxt(out, delimiter=",", skip_header=1)
+    assert data.shape[0] == n_in
+    nan_rows = np.flatnonzero(np.isnan(data[:, 1]))
+    np.testing.assert_array_equal(nan_rows, [100, 200])
+    t_in = np.array([float(l.split(",")[0]) for l in lines[1:]])
+    np.testing.assert_allclose(data[:, 0], t_in, atol=1e-6)
+    assert "2 rows are NaN" in err

@@ -468,6 +468,9 @@ def sanitize(log: SensorLog, path=None, *, row_name=None) -> SensorLog:
     out_of_order = sample_counts(meta.get("out_of_order_samples"))
     implausible = sample_counts(meta.get("implausible_samples"))
     notes = _as_note_list(meta.get("notes"))
+    # times of the IMU rows dropped for their values (non-finite, implausible), so that an
+    # output can keep one row per input IMU row (``mponav run`` writes NaN rows there)
+    imu_dropped = [float(x) for x in (meta.get("imu_dropped_t") or [])]
 
     def note(text: str) -> None:
         if text not in notes:
@@ -507,6 +510,8 @@ def sanitize(log: SensorLog, path=None, *, row_name=None) -> SensorLog:
         n_bad = int((~ok).sum())
         if n_bad:
             skipped[name] = skipped.get(name, 0) + n_bad
+            if name == "imu":
+                imu_dropped += s.t[~ok].tolist()
             s = s.subset(ok)
             orig = orig[ok]
             setattr(log, name, s)
@@ -520,6 +525,8 @@ def sanitize(log: SensorLog, path=None, *, row_name=None) -> SensorLog:
             implausible[name] = implausible.get(name, 0) + int(bad.sum())
             note(f"{_plural(int(bad.sum()), f'{name} sample')} with an implausible value dropped "
                  f"({limits}; first at {first})")
+            if name == "imu":
+                imu_dropped += s.t[bad].tolist()
             s = s.subset(~bad)
             orig = orig[~bad]
             setattr(log, name, s)
@@ -621,6 +628,9 @@ def sanitize(log: SensorLog, path=None, *, row_name=None) -> SensorLog:
     for w in _as_note_list(meta.get("warnings")):
         note(f"warning: {w}")
     meta["skipped_samples"] = skipped
+    fin_dropped = sorted({t for t in imu_dropped if np.isfinite(t)})
+    if fin_dropped:
+        meta["imu_dropped_t"] = fin_dropped
     for key, counts in (("duplicate_samples", duplicates), ("out_of_order_samples", out_of_order),
                         ("implausible_samples", implausible)):
         if counts:

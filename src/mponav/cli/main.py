@@ -390,7 +390,8 @@ def _write_estimate_csv(est, path, *, log=None, estimator=None, extras=()) -> tu
         gap[:, [n for n, _, _ in cols].index("heading_true")] = flag
         order = np.argsort(np.r_[t, dropped], kind="stable")
         data = np.vstack([data, gap])[order]
-        notes.append(f"{len(dropped)} rows are NaN: the reader dropped their IMU input (non-finite, "
+        notes.append(f"{len(dropped)} {'rows are' if len(dropped) != 1 else 'row is'} NaN: the "
+                     "reader dropped their IMU input (non-finite, "
                      "duplicated or implausible values); one row per input IMU row")
     path = Path(path)
     if path.parent != Path(""):
