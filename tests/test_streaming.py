@@ -65,6 +65,8 @@ def test_bad_arguments_are_refused():
         Ahrs("vqf")
     with pytest.raises(ConfigError, match="date"):
         Ahrs("ekf", location_deg=(52.5, 13.4))
+    with pytest.raises(ConfigError, match="not a date"):
+        Ahrs("ekf", location_deg=(52.5, 13.4), date="soon")
     with pytest.raises(ConfigError, match="declination"):
         Ahrs("ekf", declination_deg=400.0)
     a = Ahrs("ekf")

@@ -100,24 +100,31 @@ class Ahrs:
 
 
 def _declination(declination_deg, location_deg, date):
-    """``(declination rad or None, "true"/"magnetic", how)`` from the user's arguments."""
+    """``(declination rad or None, "true"/"magnetic", how)`` from the user's arguments, through
+    the resolver the batch runs use (:func:`mponav.estimators.common.resolve_declination`:
+    the metadata's declination, else the geomagnetic model at the given place and date)."""
+    from types import SimpleNamespace
+
+    from mponav.estimators.common import resolve_declination
+
+    meta = {}
     if declination_deg is not None:
         d = float(declination_deg)
         if not (math.isfinite(d) and abs(d) <= 180.0):
             raise ConfigError(f"streaming: declination_deg must be within ±180, got {declination_deg!r}")
-        return math.radians(d), "true", f"declination {d:+.2f}° as given"
-    if location_deg is not None:
+        meta["declination_rad"] = math.radians(d)
+    elif location_deg is not None:
         if date is None:
             raise ConfigError("streaming: location_deg needs date= (the geomagnetic model changes "
                               "with the year)")
-        from mponav.calibration.declination import declination
-
         lat, lon, *rest = [float(x) for x in location_deg]
         if not (abs(lat) <= 90.0 and abs(lon) <= 360.0):
             raise ConfigError(f"streaming: location_deg {location_deg!r} is not a (lat, lon) in degrees")
-        day = date if isinstance(date, _dt.date) else _dt.date.fromisoformat(str(date))
-        d = float(declination(day, math.radians(lat), math.radians(lon), rest[0] if rest else 0.0))
-        return d, "true", (f"declination {math.degrees(d):+.2f}° from the geomagnetic model at "
-                           f"{lat:.4f}°, {lon:.4f}° on {day.isoformat()}")
-    return None, "magnetic", ("heading is magnetic: no declination_deg and no location_deg "
-                              "given")
+        meta["location"] = {"lat_deg": lat, "lon_deg": lon, "alt_m": rest[0] if rest else 0.0}
+        meta["date"] = date.isoformat() if isinstance(date, _dt.date) else str(date)
+    else:
+        return None, "magnetic", "heading is magnetic: no declination_deg and no location_deg given"
+    d, how = resolve_declination(SimpleNamespace(meta=meta, gps=None))
+    if how.startswith("heading is magnetic"):  # a date it could not read
+        raise ConfigError(f"streaming: date {date!r} is not a date (YYYY-MM-DD)")
+    return d, "true", how

@@ -269,13 +269,15 @@ def mpo_init(s, gs, p, mp, t, gyr, acc, mags, gps, sat):
 
 
 @njit(cache=True)
-def _saturation_restart(s, gs, mp):
-    """A run of saturated gyro samples just ended: the attitude was propagated with a rate
-    short of the true one by an unknown amount (this observer has no covariance to say so),
-    so the start-up schedule restarts (unless the one running now is still stronger)."""
-    if current_margin(s, gs, mp) - mp[M_MARGIN_SS] < mp[M_MARGIN0]:
-        gs[G_T0] = s[core.S_T]
-        gs[G_MARGIN_AMP] = mp[M_MARGIN0]
+def _restart_schedule(s, gs, mp, t, amp):
+    """Restart the convergence schedule at ``t`` with σ₀ ``amp`` (1/s), unless the schedule
+    running now is still stronger: the course back after a gap (``reacquire_margin``), a
+    saturated gyro run just ended (``startup_margin``: the attitude was propagated with a
+    rate short of the true one by an unknown amount, and this observer has no covariance to
+    say so)."""
+    if current_margin(s, gs, mp) - mp[M_MARGIN_SS] < amp:
+        gs[G_T0] = t
+        gs[G_MARGIN_AMP] = amp
 
 
 @njit(cache=True)
@@ -287,7 +289,7 @@ def mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps, sat):
     dt, C = core.core_propagate(s, t, gyr)
     _, sat_ended = core.core_saturation(s, sat)
     if sat_ended:
-        _saturation_restart(s, gs, mp)
+        _restart_schedule(s, gs, mp, s[core.S_T], mp[M_MARGIN0])
     core.course_accumulate(s, p, C, acc, dt)
     for i in range(gps.shape[0]):
         core.core_gps_fix(s, gps[i, 0], gps[i, 1:4], C)
@@ -297,9 +299,7 @@ def mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps, sat):
             if t - gs[G_T_COURSE_LAST] > mp[M_REACQUIRE] and gs[G_T_COURSE_LAST] > -np.inf:
                 # the course is back after a gap: converge fast again (unless the
                 # schedule running now is still stronger than a restarted one)
-                if current_margin(s, gs, mp) - mp[M_MARGIN_SS] < mp[M_REACQ_MARGIN]:
-                    gs[G_T0] = t
-                    gs[G_MARGIN_AMP] = mp[M_REACQ_MARGIN]
+                _restart_schedule(s, gs, mp, t, mp[M_REACQ_MARGIN])
             gs[G_T_COURSE_LAST] = t
             nu, H, r, dtc = core.course_meas(s, p, t, C, gps[i, 4])
             gs[G_HC_NOW] = H[0, 0]
