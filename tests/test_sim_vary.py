@@ -1,7 +1,7 @@
 """Simulator: trajectories varied by the seed (``vary_trajectory=True``)."""
 
-import hashlib
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -15,36 +15,69 @@ DT = 0.01
 SCENARIOS = ("car", "flight", "multirotor", "rover")
 
 
-def _digest(log) -> str:
-    h = hashlib.sha256()
-    for a in (log.imu.t, log.imu.gyr_b, log.imu.acc_b, log.mag.t, log.mag.mag_b,
-              log.gps.t, log.gps.lat, log.gps.lon, log.gps.alt, log.gps.v_n,
-              log.reference.q_wxyz, log.reference.lat, log.reference.lon,
-              log.reference.alt, log.reference.v_n):
-        h.update(np.ascontiguousarray(a, dtype=float).tobytes())
-    h.update(json.dumps(log.meta, sort_keys=True).encode())
-    return h.hexdigest()
+#: the arrays of a log a fingerprint covers
+_ARRAYS = ("imu.t", "imu.gyr_b", "imu.acc_b", "mag.t", "mag.mag_b", "gps.t", "gps.lat", "gps.lon",
+           "gps.alt", "gps.v_n", "reference.q_wxyz", "reference.lat", "reference.lon",
+           "reference.alt", "reference.v_n")
+FINGERPRINTS = Path(__file__).parent / "data" / "sim_default_fingerprints.json"
 
 
-# Recorded with this very digest before vary_trajectory existed (same machine, numpy 2):
-# the default logs must not change.
-DEFAULT_DIGESTS = {
-    ("car", 0, None): "5c8406f24a73ce782f655fd8bc9050099d52d3a1bd1d491a7e984e01b2ff0fe6",
-    ("flight", 0, None): "b1bd0ed88f6973dd3870f182008be75d3597694786bb345cfa5812bb9bbf5be0",
-    ("multirotor", 0, None): "5fade6197da85717244b4d27ad5cba1833c2e9846706c51c0dee7251c14fb207",
-    ("rover", 0, None): "dd050260592a4a3f7dfb4a8f2a1e061b6c32b90f8ab716d91bae372f874fefa0",
-    ("car", 1, 120.0): "b127b76f207d25c0e1d9bcd6d16392a6717b5e200d0d9e6bceaee6ccc2d25290",
-    ("flight", 2, 500.0): "d89fbf9dac555382e93e695b382123daaa6e6334bdd7167c070a9c48414f3e7e",
-    ("multirotor", 3, None): "f98b3a9c7a4cf0cd9b787150f61b65e2c60ddb45ecb98bb696eae89166377883",
-}
+def _summary(x):
+    """The metadata with every long numeric list (the truth's series) summarised."""
+    if isinstance(x, dict):
+        return {k: _summary(v) for k, v in x.items()}
+    if isinstance(x, list) and len(x) > 8:
+        try:
+            a = np.asarray(x, dtype=float)
+        except (TypeError, ValueError):  # a list of records, not numbers
+            return [_summary(v) for v in x]
+        return {"sum": float(a.sum()), "abs_sum": float(np.abs(a).sum()), "shape": list(a.shape)}
+    if isinstance(x, list):
+        return [_summary(v) for v in x]
+    return x
 
 
-@pytest.mark.parametrize("key", list(DEFAULT_DIGESTS))
+def fingerprint(log) -> dict:
+    """Per array: sum, sum of |x|, sum of x², last value and shape; and the metadata."""
+    out = {}
+    for name in _ARRAYS:
+        stream, field = name.split(".")
+        a = np.asarray(getattr(getattr(log, stream), field), dtype=float)
+        out[name] = [float(a.sum()), float(np.abs(a).sum()), float((a * a).sum()),
+                     float(a.ravel()[-1]), list(a.shape)]
+    return {"arrays": out, "meta": _summary(json.loads(json.dumps(log.meta)))}
+
+
+def _assert_close(a, b, path=""):
+    if isinstance(b, dict):
+        assert isinstance(a, dict) and a.keys() == b.keys(), f"{path}: keys differ"
+        for k in b:
+            _assert_close(a[k], b[k], f"{path}/{k}")
+    elif isinstance(b, list):
+        assert isinstance(a, list) and len(a) == len(b), f"{path}: lengths differ"
+        for i, (x, y) in enumerate(zip(a, b)):
+            _assert_close(x, y, f"{path}[{i}]")
+    elif isinstance(b, float) and not isinstance(a, bool):
+        assert a == pytest.approx(b, rel=1e-9, abs=1e-9), f"{path}: {a!r} != {b!r}"
+    else:
+        assert a == b, f"{path}: {a!r} != {b!r}"
+
+
+# The default logs must not change.  Their bit-exact SHA-256 digests were recorded before
+# vary_trajectory existed; on another CPU numpy's SIMD sin/cos/exp differ in the last bit,
+# so the check is now on fingerprints (tests/data/sim_default_fingerprints.json, recorded
+# from the code that matched those digests) to a relative 1e-9.
+DEFAULT_KEYS = [("car", 0, None), ("flight", 0, None), ("multirotor", 0, None),
+                ("rover", 0, None), ("car", 1, 120.0), ("flight", 2, 500.0),
+                ("multirotor", 3, None)]
+
+
+@pytest.mark.parametrize("key", DEFAULT_KEYS)
 def test_default_logs_are_unchanged(key):
     sc, seed, dur = key
-    assert _digest(simulate(sc, seed=seed, duration_s=dur)) == DEFAULT_DIGESTS[key]
-    off = simulate(sc, seed=seed, duration_s=dur, vary_trajectory=False)
-    assert _digest(off) == DEFAULT_DIGESTS[key]
+    want = json.loads(FINGERPRINTS.read_text())["logs"][f"{sc}/{seed}/{dur}"]
+    _assert_close(fingerprint(simulate(sc, seed=seed, duration_s=dur)), want)
+    _assert_close(fingerprint(simulate(sc, seed=seed, duration_s=dur, vary_trajectory=False)), want)
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +91,7 @@ def varied():
 def test_same_seed_same_log_different_seeds_different_trajectories(varied, scenario):
     a = varied[scenario, 4, False]
     b = simulate(scenario, seed=4, vary_trajectory=True)
-    assert _digest(a) == _digest(b)
+    assert fingerprint(a) == fingerprint(b)
     c = simulate(scenario, rng=np.random.default_rng(4), vary_trajectory=True)
     assert c.reference.q_wxyz.tobytes() == a.reference.q_wxyz.tobytes()
     assert c.imu.acc_b.tobytes() == a.imu.acc_b.tobytes()
