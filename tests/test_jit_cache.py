@@ -31,15 +31,60 @@ def _copy_package(dst):
 # --- (a) the key -------------------------------------------------------------------------
 
 
-def test_source_files_are_every_py_file_of_the_package():
+def test_source_files_are_every_py_file_of_the_package_but_the_uncompiled_parts():
     root = Path(jc.PACKAGE_DIR)
-    expected = sorted(
+    every = sorted(
         p.relative_to(root).as_posix()
         for p in root.rglob("*.py")
         if "__pycache__" not in p.parts
     )
+    assert jc.source_files(everything=True) == every
+    expected = [f for f in every if not f.startswith(jc.NOT_COMPILED)]
     assert jc.source_files() == expected
-    assert len(expected) > 30 and "estimators/ekf.py" in expected and "__init__.py" in expected
+    assert len(expected) > 25 and "estimators/ekf.py" in expected and "__init__.py" in expected
+    assert "cli/main.py" not in expected and "evaluation/report_build.py" not in expected
+
+
+def _imports(root: Path, rel: str) -> set[str]:
+    """The package files ``rel`` imports (absolute ``mponav.`` imports, at any depth of the
+    file: a function-level import counts too)."""
+    import ast
+
+    tree = ast.parse((root / rel).read_text(encoding="utf-8"))
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+            names.update(f"{node.module}.{a.name}" for a in node.names)
+        elif isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+    out = set()
+    for n in names:
+        if n == "mponav" or not n.startswith("mponav."):
+            continue
+        path = n[len("mponav."):].replace(".", "/")
+        for cand in (path + ".py", path + "/__init__.py"):
+            if (root / cand).is_file():
+                out.add(cand)
+    return out
+
+
+def test_no_module_that_compiled_code_can_see_imports_an_uncompiled_part():
+    """What justifies NOT_COMPILED: from every file that keys the cache (the kernels and
+    everything they import), no import chain reaches a file outside the key, so no value a
+    kernel freezes at compile time can come from there."""
+    root = Path(jc.PACKAGE_DIR)
+    keyed = set(jc.source_files())
+    kernels = [f for f in keyed if "njit" in (root / f).read_text(encoding="utf-8")]
+    assert "estimators/ahrs_core.py" in kernels and "ins/strapdown.py" in kernels
+    seen, todo = set(), list(kernels)
+    while todo:
+        f = todo.pop()
+        if f in seen:
+            continue
+        seen.add(f)
+        todo += _imports(root, f)
+    assert seen <= keyed, f"compiled code can see unkeyed files: {sorted(seen - keyed)}"
 
 
 def test_key_changes_with_every_source_file_and_not_otherwise(tmp_path):

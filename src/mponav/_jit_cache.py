@@ -3,8 +3,9 @@
 Numba's ``cache=True`` keys each cached function on the source of *its own file* only.  A
 kernel in one file that calls an ``@njit`` function or reads an index constant of another
 file keeps the inlined, old copy after only the other file changes.  So the cache directory
-itself is keyed here on every source file of the package (relative paths and contents),
-on the numba and numpy installs and on the Python version: any edit anywhere in the package
+itself is keyed here on every source file of the package (relative paths and contents)
+that compiled code can see (all but :data:`NOT_COMPILED`),
+on the numba and numpy installs and on the Python version: any edit of those files
 selects a fresh, empty folder, and the caches in it can only hold code compiled from the
 current sources.
 
@@ -50,7 +51,7 @@ try:  # the builtin module: hashlib would also load OpenSSL (~2-3 ms at every im
 except ImportError:  # pragma: no cover
     from hashlib import blake2b
 
-__all__ = ["KEEP", "PACKAGE_DIR", "cache_key", "configure", "resolve", "source_files"]
+__all__ = ["KEEP", "NOT_COMPILED", "PACKAGE_DIR", "cache_key", "configure", "resolve", "source_files"]
 
 #: the package whose sources key the cache (the folder holding this file)
 PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__))
@@ -67,8 +68,16 @@ _KEY_RE = re.compile(r"[0-9a-f]{16}")
 active_dir: str | None = None
 
 
-def source_files(package_dir: str = PACKAGE_DIR) -> list[str]:
-    """The package's ``*.py`` files, as sorted '/'-separated paths relative to it."""
+#: parts of the package that no module holding or feeding compiled code imports (the
+#: command line, evaluation and reports, readers, simulator, plots, the streaming facade):
+#: an edit there cannot make a cached kernel stale, so it does not key the cache (and does
+#: not cost a full recompile).  tests/test_jit_cache.py checks the import graph for it.
+NOT_COMPILED = ("cli/", "evaluation/", "io/", "sim/", "plots.py", "streaming.py")
+
+
+def source_files(package_dir: str = PACKAGE_DIR, *, everything: bool = False) -> list[str]:
+    """The package's ``*.py`` files that key the cache (all of them with ``everything``),
+    as sorted '/'-separated paths relative to it."""
     out: list[str] = []
 
     def walk(path: str, rel: str) -> None:
@@ -82,6 +91,8 @@ def source_files(package_dir: str = PACKAGE_DIR) -> list[str]:
                     out.append(rel + name)
 
     walk(package_dir, "")
+    if not everything:
+        out = [f for f in out if not f.startswith(NOT_COMPILED)]
     out.sort()
     return out
 
