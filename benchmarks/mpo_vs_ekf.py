@@ -46,15 +46,15 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-from scipy import stats
 
 sys.path.insert(0, str(Path(__file__).parent))
-import realdata_defaults as rd  # noqa: E402
+import realdata_defaults as rd
 
-from mponav.estimators import make_estimator  # noqa: E402
-from mponav.evaluation.metrics import ANGLES, angle_stats, euler_errors  # noqa: E402
-from mponav.log import SensorLog  # noqa: E402
-from mponav.sim import simulate  # noqa: E402
+from mponav.estimators import make_estimator
+from mponav.evaluation.metrics import ANGLES, angle_stats, euler_errors
+from mponav.evaluation.paired import paired_stats
+from mponav.log import SensorLog
+from mponav.sim import simulate
 
 
 def _sensors_only(log) -> SensorLog:
@@ -70,38 +70,8 @@ def _sim_mae(method: str, log) -> dict:
 
 
 def _paired(x, y, boot: int, boot_seed: int) -> dict:
-    """Statistics of the pairs (x = first method, y = second), NaN pairs dropped."""
-    x, y = np.asarray(x, float), np.asarray(y, float)
-    ok = np.isfinite(x) & np.isfinite(y)
-    x, y = x[ok], y[ok]
-    n = len(x)
-    out = {"n": n, "dropped": int((~ok).sum())}
-    nan = math.nan
-    if n == 0:
-        return {**out, **dict.fromkeys(("mean_a", "mean_b", "ratio", "ratio_lo", "ratio_hi",
-                                         "diff", "diff_lo", "diff_hi", "p_wilcoxon", "p_t"), nan),
-                "b_better": 0}
-    d = y - x
-    out.update(mean_a=float(x.mean()), mean_b=float(y.mean()),
-               ratio=float(y.mean() / x.mean()), diff=float(d.mean()),
-               b_better=int((y < x).sum()))
-    out["ratio_lo"] = out["ratio_hi"] = out["diff_lo"] = out["diff_hi"] = nan
-    out["p_wilcoxon"] = out["p_t"] = nan
-    if n >= 2:
-        rng = np.random.default_rng(boot_seed)
-        idx = rng.integers(0, n, size=(boot, n))
-        ratios = y[idx].mean(axis=1) / x[idx].mean(axis=1)
-        out["ratio_lo"], out["ratio_hi"] = (float(v) for v in np.percentile(ratios, [2.5, 97.5]))
-        half = stats.t.ppf(0.975, n - 1) * d.std(ddof=1) / math.sqrt(n)
-        out["diff_lo"], out["diff_hi"] = out["diff"] - half, out["diff"] + half
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            try:
-                out["p_wilcoxon"] = float(stats.wilcoxon(y, x).pvalue)
-            except ValueError:  # every difference zero
-                pass
-            out["p_t"] = float(stats.ttest_rel(y, x).pvalue)
-    return out
+    """Statistics of the pairs (x = first method, y = second): :func:`paired_stats`."""
+    return paired_stats(x, y, boot=boot, boot_seed=boot_seed)
 
 
 def _f(v, fmt):

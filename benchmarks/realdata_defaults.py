@@ -33,34 +33,14 @@ from pathlib import Path
 import numpy as np
 
 from mponav.estimators import make_estimator
-from mponav.evaluation.metrics import angle_stats, attitude_metrics, broad_metrics, euler_errors
+from mponav.evaluation.realdata import real_datasets, score
 from mponav.io import read_log
 from mponav.io.datadir import data_dir
-from mponav.rotation import wrap_pi
 
 
 def _datasets(base: Path) -> list[tuple[str, str, Path, dict]]:
     """(dataset, log name, path, reader options) of every log with a reference."""
-    out = []
-    broad = base / "broad"
-    if broad.is_dir():
-        for p in sorted(broad.glob("[0-9][0-9]_*.mat")):
-            out.append(("broad", p.stem[:2], p, {}))
-    if (base / "ansfl-quadrotor").is_dir():
-        out.append(("ansfl", "dot1", base / "ansfl-quadrotor",
-                    {"format": "ansfl", "dot": 1, "gps_rate_hz": 1.0}))
-    seg = sorted((base / "comma2k19").glob("Example_1/*/*")) if (base / "comma2k19").is_dir() else []
-    for s in seg[:1]:
-        out.append(("comma2k19", s.parent.name, s, {"format": "comma2k19", "gps_rate_hz": 1.0}))
-    if (base / "px4-ulog" / "sample.ulg").is_file():
-        out.append(("px4", "sample", base / "px4-ulog" / "sample.ulg", {}))
-    for p in sorted((base / "uob-arducopter").glob("*.bin")):
-        out.append(("arducopter", p.stem[-8:], p, {"gps_rate_hz": 1.0}))
-    if (base / "husky-ros-bag" / "test1.bag").is_file():
-        out.append(("husky", "test1", base / "husky-ros-bag" / "test1.bag", {}))
-    if (base / "neu-car-circles" / "data_going_in_circles.csv").is_file():
-        out.append(("neu-car", "circles", base / "neu-car-circles" / "data_going_in_circles.csv", {}))
-    return out
+    return real_datasets(base)
 
 
 SIM_SCENARIOS = ("car", "flight", "multirotor", "rover")
@@ -73,20 +53,7 @@ def _sim_items(seeds) -> list[tuple[str, str, object, dict]]:
 
 
 def _score(dataset: str, est, log) -> dict:
-    if dataset == "broad":
-        r = broad_metrics(est, log.reference)
-        return {"total": r["total_rmse_deg"]}
-    m = attitude_metrics(est, log.reference)
-    out = {"roll": m["roll"]["mae_deg"], "pitch": m["pitch"]["mae_deg"]}
-    if log.meta.get("reference_heading_valid", True) is not False:
-        _, err = euler_errors(est, log.reference)
-        e = err[:, 2][np.isfinite(err[:, 2])]
-        off = float(np.arctan2(np.mean(np.sin(e)), np.mean(np.cos(e)))) if e.size else math.nan
-        out["heading"] = angle_stats(wrap_pi(e - off))["mae_deg"]
-        out["offset"] = math.degrees(off)
-        # the raw heading error too: removing an offset rewards a heading that stays wrong
-        out["heading_raw"] = angle_stats(e)["mae_deg"]
-    return out
+    return score(dataset, est, log)
 
 
 def _parse_param(text: str):

@@ -1,7 +1,7 @@
 """The one default parameter set (issue 10) and the kernels it switched on.
 
 * the shipped defaults are the set ``benchmarks/choose_default.py`` chose (so the
-  figures in docs/results.md §0 describe what users run);
+  figures in docs/studies.md §0 describe what users run);
 * the "auto" acceleration compensation leaves the horizontal GPS acceleration out while
   the course test has no evidence either way, widening the gravity σ by it (less the GPS
   velocity noise), in closed form;

@@ -89,7 +89,7 @@ def test_ekf_accuracy_on_simulated_scenarios(sim_logs, scenario):
     """Acceptance (issue 2): roll/pitch MAE < 0.5°, yaw MAE < 2° on the fixed-seed logs,
     with the simulated vehicles' own noise model (profile ``sim-vehicle``, the defaults
     of the time).  The one default set chosen on every real log (issue 10) misses it on
-    the fixed-wing's yaw (3.05°; docs/results.md §0): see the next test."""
+    the fixed-wing's yaw (3.05°; docs/studies.md §0): see the next test."""
     from mponav.profiles import SIM_VEHICLE_PARAMS
 
     log = sim_logs[scenario]

@@ -93,17 +93,31 @@ def plot_attitude(ref: ReferenceStream | None, estimates: Sequence[Estimate], pa
 
 def plot_errors(ref: ReferenceStream, estimates: Sequence[Estimate], path, *,
                 title: str | None = None, skip_s: float = 0.0) -> Path:
-    """Roll, pitch and yaw errors (estimate − reference, wrapped) over time, per method."""
+    """Roll, pitch and yaw errors (estimate − reference, wrapped) over time, per method.
+    Each panel's scale is robust (:func:`~mponav.evaluation.report_figures.robust_limit`:
+    1.2 × the 99th percentile of |error|), so a start-up transient of the heading does not
+    flatten the rest; the panel says how many samples lie outside."""
+    from mponav.evaluation.report_figures import robust_limit
+
     t0 = _t0(ref, estimates)
     fig, axes = _figure(3, title)
+    errs = []
     for est in estimates:
         t, err = euler_errors(est, ref, skip_s=skip_s)
+        errs.append(np.degrees(err))
         for k, ax in enumerate(axes):
             _line(ax, t - t0, np.degrees(err[:, k]), lw=1.0, label=est.method)
     for k, ax in enumerate(axes):
         ax.axhline(0.0, color="k", lw=0.6)
         ax.set_ylabel(f"{ANGLES[k]} error [deg]")
         ax.grid(True, alpha=0.3)
+        lim = robust_limit([e[:, k] for e in errs])
+        ax.set_ylim(-lim, lim)
+        with np.errstate(invalid="ignore"):
+            outside = sum(int(np.sum(np.abs(e[:, k]) > lim)) for e in errs)
+        if outside:
+            ax.text(0.99, 0.95, f"{outside} samples outside ±{lim:.2g}°", transform=ax.transAxes,
+                    ha="right", va="top", fontsize="x-small", color="0.35")
     axes[-1].set_xlabel("time [s]")
     axes[0].legend(loc="upper right", fontsize="small")
     return _save(fig, path)

@@ -217,7 +217,7 @@ PROFILES: dict[str, Profile] = {
                    "(the car body disturbs it)", "comma2k19 Example_1 (in-sample)",
                    CAR_PARAMS, ("car",)),
     # the simulator's own noise model: the defaults before the one set was chosen
-    # (docs/results.md §0), right for the simulated car and aircraft it was tuned on
+    # (docs/studies.md §0), right for the simulated car and aircraft it was tuned on
     "sim-vehicle": Profile("sim-vehicle", "the simulated vehicles' noise model (ADIS16407-class "
                            "IMU, 1 Hz GPS, a car or an aircraft: every fast course is a heading)",
                            "the project's simulated car and flight (in-sample there)",

@@ -2,7 +2,9 @@
 
 The protocol, the parameter profiles and the JSON layout are in
 :mod:`mponav.evaluation.bench`.  Tables go to stdout; the data folder used, notes and the
-progress bar (tqdm, stderr) go to stderr.
+progress bar (tqdm, stderr) go to stderr.  ``--scheduler local`` (or a Dask scheduler
+address) fans the (trial, method) runs out on Dask (``mponav[cluster]``); the default
+``none`` runs them one after the other here, as before.
 """
 
 from __future__ import annotations
@@ -28,6 +30,11 @@ def add_arguments(p) -> None:
                    help="write the results per trial and method as JSON")
     p.add_argument("--trials", default=None, metavar="LIST",
                    help="BROAD trial numbers, e.g. 1,2,32 or 1-10,32 (default: all in the folder)")
+    p.add_argument("--scheduler", default="none", metavar="{none,local,ADDRESS}",
+                   help="where the runs go: none (default: one after the other in this "
+                        "process), local (fans the trials out on a local Dask cluster, one "
+                        "worker per core; needs mponav[cluster]) or the address of a Dask "
+                        "scheduler (tcp://HOST:PORT); the figures are the same")
     # default auto (the documented defaults) as everywhere; --profile broad / multirotor / car
     # give the per-dataset sets, tuned on that data (the output says so: in-sample)
     _add_params(p)
@@ -48,13 +55,24 @@ def handler(args, ui) -> int:
     ui.note(sel.summary())
     for n in sel.notes:
         ui.note(n)
-    bar = _Bar(ui, len(items) * len(args.methods))
-    try:
-        res = run_bench(args.dataset, data=args.data, methods=args.methods, trials=trials,
-                        progress=bar.update, on_note=lambda n: bar.write(f"note: {n}"),
-                        selection=sel)
-    finally:
-        bar.close()
+    from mponav.evaluation.executor import make_executor
+
+    with make_executor(args.scheduler, progress=not ui.quiet, stream=ui.err) as executor:
+        if executor.note:
+            ui.note(executor.note)
+        if executor.client is not None:  # on Dask: the executor's own progress bar
+            ui.info(f"running on {executor.describe()}")
+            res = run_bench(args.dataset, data=args.data, methods=args.methods, trials=trials,
+                            on_note=ui.note, selection=sel, executor=executor)
+        else:
+            bar = _Bar(ui, len(items) * len(args.methods))
+            try:
+                res = run_bench(args.dataset, data=args.data, methods=args.methods,
+                                trials=trials, progress=bar.update,
+                                on_note=lambda n: bar.write(f"note: {n}"), selection=sel,
+                                executor=executor)
+            finally:
+                bar.close()
     ui.result(format_bench(res))
     if args.json is not None:
         ui.info(f"wrote {write_json(res, args.json)}")

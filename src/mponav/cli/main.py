@@ -13,6 +13,7 @@ Subcommands (``mponav <command> --help`` for each)::
     mponav calibrate LOG --method {harmonic,ellipsoid,hard-iron} --out CAL.json
     mponav bench {broad,flight,car} [--data DIR] [--methods M1,M2] [--json FILE]
     mponav params [--method M] [--profile P] [--json]
+    mponav report [--out DIR] [--seeds N] [--data DIR] [--scheduler local|none|ADDRESS] [--quick]
 
 Parameters (run, compare, sweep, bench): ``--profile NAME`` (default ``auto``: the
 documented defaults), ``--param KEY=VALUE`` (repeatable), ``--params FILE.toml``; run and
@@ -212,8 +213,12 @@ def _print_reader_notes(log, ui: Ui) -> list[str]:
     return notes
 
 
-def _run_one(name: str, estimator, log, ui: Ui, mag_cal, printed: list[str]):
-    """Run one estimator with a progress bar; print its own notes not already said."""
+def _run_one(name: str, estimator, log, ui: Ui, mag_cal, printed: list[str],
+             own_notes: list[str] | None = None):
+    """Run one estimator with a progress bar; print its own notes not already said.  With
+    ``own_notes``: every note of this run goes there too (its estimator notes and the
+    warnings caught while it ran, each once, also those already said for the log or
+    another method)."""
     bar = ui.progress(name, len(log.imu))
     t0 = time.perf_counter()
     try:
@@ -226,11 +231,14 @@ def _run_one(name: str, estimator, log, ui: Ui, mag_cal, printed: list[str]):
             bar.close()
     if math.isnan(est.runtime_s):  # the estimator did not time itself
         est.runtime_s = time.perf_counter() - t0
-    own = _new_notes([str(n) for n in (est.info or {}).get("notes", [])], printed)
-    own += _warning_notes(caught)
+    mine = [str(n) for n in (est.info or {}).get("notes", [])]
+    caught_notes = _warning_notes(caught)
+    own = _new_notes(mine, printed) + caught_notes
     for n in own:
         ui.note(f"{name}: {n}")
     printed.extend(own)
+    if own_notes is not None:
+        own_notes.extend(n for n in dict.fromkeys(mine + caught_notes) if n not in own_notes)
     return est
 
 
@@ -403,7 +411,12 @@ def _write_estimate_csv(est, path, *, log=None, estimator=None, extras=()) -> tu
 
 def _compare(log, log_label: str, estimators: dict, ui: Ui, *, mag_cal=None, skip_s=0.0,
              json_path=None, plot_dir=None, title=None, broad_errors=False, parameters=None):
-    """Run every estimator on ``log``, print the table, write JSON/plots; returns the report."""
+    """Run every estimator on ``log``, print the table, write JSON/plots; returns the report.
+
+    The report's ``notes`` are every note said (the log's, then the methods'), each once;
+    ``methods[name]["notes"]`` the notes of that method's run; ``provenance``
+    (:func:`mponav.evaluation.provenance.provenance`) the versions, command line, date,
+    every parameter of each method and the SHA-256 of the log's file(s) (``log_label``)."""
     from mponav.evaluation.metrics import attitude_metrics
     from mponav.evaluation.report import (
         comparison_table,
@@ -419,8 +432,9 @@ def _compare(log, log_label: str, estimators: dict, ui: Ui, *, mag_cal=None, ski
         )
     notes = _print_log_notes(log, ui)
     results, estimates = {}, []
+    method_notes: dict[str, list[str]] = {name: [] for name in estimators}
     for name, estimator in estimators.items():
-        est = _run_one(name, estimator, log, ui, mag_cal, notes)
+        est = _run_one(name, estimator, log, ui, mag_cal, notes, method_notes[name])
         estimates.append(est)
         results[name] = attitude_metrics(est, log.reference, skip_s=skip_s)
     ui.result(comparison_table(results, title=title or f"{log_label} ({len(log.imu)} IMU samples)"))
@@ -440,8 +454,16 @@ def _compare(log, log_label: str, estimators: dict, ui: Ui, *, mag_cal=None, ski
     if "reference_kind" in log.meta:  # e.g. an autopilot's own estimate, not ground truth
         extra["reference_kind"] = log.meta["reference_kind"]
     report = report_dict(results, log=log_label, samples=len(log.imu), notes=notes, **extra)
+    for name, own in method_notes.items():
+        report["methods"][name]["notes"] = list(own)
     if nav_results:
         report["navigation"] = nav_results
+    from mponav.evaluation.bench import parameters_block
+    from mponav.evaluation.provenance import provenance
+
+    report["provenance"] = provenance(
+        parameters=parameters_block(estimators, parameters),
+        data_files=[log_label] if Path(log_label).exists() else [])
     written = []
     if json_path is not None:
         written.append(write_json(report, json_path))
@@ -857,6 +879,8 @@ COMMANDS: dict[str, Command] = {
                          *_lazy("mponav.cli.calibrate")),
     "bench": Command("benchmark the methods on real data (BROAD, flight, car)",
                      *_lazy("mponav.cli.bench")),
+    "report": Command("reproduce every table and figure (simulations, real data, INS, speed) "
+                      "as report.html / report.md / results.json", *_lazy("mponav.cli.report")),
     "params": Command("list the parameter profiles and every method's parameters "
                       "(default, unit, meaning)", _add_params_cmd, _cmd_params),
 }
@@ -948,6 +972,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if getattr(args, "_handler", None) is None:
         parser.print_help(sys.stderr)
         return 2
+    # the command line as typed, for the provenance of a report
+    args._argv = [PROG, *(sys.argv[1:] if argv is None else argv)]
+    from mponav.evaluation.provenance import set_command_line
+
+    set_command_line(args._argv)
     ui = Ui(quiet=args.quiet)
     err = sys.stderr
     _current_log.clear()

@@ -46,6 +46,12 @@ def add_arguments(p) -> None:
     p.add_argument("--skip", type=_nonneg_float, default=0.0, metavar="S",
                    help="leave the first S seconds out of the metrics (default 0)")
     p.add_argument("--json", metavar="FILE", default=None, help="write the sweep as JSON")
+    p.add_argument("--scheduler", default="none", metavar="{none,local,ADDRESS}",
+                   help="where the runs go: none (default: one after the other in this "
+                        "process), local (fans the cells Tp x N out on a local Dask cluster, "
+                        "one worker per core; needs mponav[cluster]) or the address of a Dask "
+                        "scheduler (tcp://HOST:PORT); the errors are the same, the µs/sample "
+                        "are each worker's")
     _add_format(p)
     _add_mag_cal(p)
     _add_params(p)  # for every run; the sweep's own horizon_s and n_terms win
@@ -71,25 +77,36 @@ def handler(args, ui) -> int:
         ui.note(f"{', '.join(swept)} of {args.method} set by --horizons/--terms, not by the "
                 "parameters given")
     runs = len(args.horizons) * len(args.terms) + (1 if baseline else 0)
-    bar = ui.progress("sweep", runs)
-    done = [0]
+    from mponav.evaluation.executor import make_executor
 
-    def on_run(label):
-        done[0] += 1
-        if bar is not None:
-            bar(done[0] / runs)
-        if bar is None:
-            ui.info(f"  done: {label} ({done[0]}/{runs})")
+    with make_executor(args.scheduler, progress=not ui.quiet, stream=ui.err) as executor:
+        if executor.note:
+            ui.note(executor.note)
+        bar = None
+        if executor.client is not None:  # on Dask: the executor's own progress bar
+            ui.info(f"running on {executor.describe()}")
+        else:
+            bar = ui.progress("sweep", runs)
+        done = [0]
 
-    try:
-        report = run_sweep(log, args.horizons, args.terms, method=args.method,
-                           baseline=baseline, mag_cal=mag_cal, skip_s=args.skip,
-                           on_run=on_run, params=sel.params)
-    finally:
-        if bar is not None:
-            bar.close()
+        def on_run(label):
+            done[0] += 1
+            if bar is not None:
+                bar(done[0] / runs)
+            if bar is None:
+                ui.info(f"  done: {label} ({done[0]}/{runs})")
+
+        try:
+            report = run_sweep(log, args.horizons, args.terms, method=args.method,
+                               baseline=baseline, mag_cal=mag_cal, skip_s=args.skip,
+                               on_run=on_run, params=sel.params, executor=executor,
+                               data_files=[args.log])
+        finally:
+            if bar is not None:
+                bar.close()
     report["log"] = str(args.log)
     report["parameters"] = sel.as_dict()
+    report["provenance"]["parameters"]["selection"] = sel.as_dict()
     for kind, first in report["warnings"].items():
         n = sum(r["warnings"] for r in report["rows"])
         ui.note(f"{kind} in {n} gain designs, e.g.: {first}")

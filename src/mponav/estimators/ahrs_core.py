@@ -180,7 +180,7 @@ class AhrsParams:
     The defaults are one set for every vehicle (hand-held, car, multirotor, fixed-wing,
     rover), chosen on every real log we have and the four simulated vehicles by
     ``benchmarks/choose_default.py`` (a grid of 72 sets, with a leave-one-dataset-out
-    check); figures: ``docs/results.md`` §0.  The course test and the IMU rest detection
+    check); figures: ``docs/studies.md`` §0.  The course test and the IMU rest detection
     make them safe on vehicles that do not move along their x axis.  The simulated
     vehicles' own noise model (ADIS16407-class IMU) is the profile ``sim-vehicle``.
     """

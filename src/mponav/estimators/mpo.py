@@ -139,7 +139,7 @@ class MpoParams:
     #: A decaying margin converges fast first and ends on the paper's gain, like the
     #: initialisation ramp of fixed-gain AHRS filters.  0 switches it off (``mpo-paper``).
     #: This, ``startup_tau_s``, ``stability_margin`` and ``gate_open_after`` were chosen by
-    #: ``benchmarks/choose_mpo_schedule.py`` (docs/results.md §0)
+    #: ``benchmarks/choose_mpo_schedule.py`` (docs/studies.md §0)
     startup_margin: float = 0.1
     #: τ of the start-up schedule, s
     startup_tau_s: float = 30.0

@@ -37,15 +37,33 @@ Results (:func:`run_bench`) are a JSON-ready dict::
 
     {"dataset", "data_dir", "protocol", "methods", "params": {method: settings},
      "profile": {"name", "reason", "tuned_on", "in_sample", "overrides", "methods"},
-     "trials": {trial name: {method: metrics}}, "mean": {method: {metric: mean}},
-     "runtime_s": {method: total}, "samples": total IMU samples, "notes": [...]}
+     "trials": {trial name: {method: {metrics..., "notes": [that run's notes]}}},
+     "mean": {method: {metric: mean}}, "runtime_s": {method: total},
+     "samples": total IMU samples, "notes": [...], "method_notes": {method: [...]},
+     "provenance": {...}}
+
+``notes`` is the old list (each note once, prefixed with the method); ``method_notes`` each
+method's own notes (its estimator notes and the warnings of its runs) over every trial, and
+``trials[..][method]["notes"]`` those of one run.  ``provenance``
+(:func:`mponav.evaluation.provenance.provenance`): versions, command line, date, every
+method's full parameter set (``parameters["methods"]``) and the SHA-256 of the trial files
+(relative to the data directory).
+
+Execution: each (trial, method) run is one task (:func:`bench_task`, a pure function of its
+arguments).  Serially (the default) they run in order in this process; with an executor on
+Dask (:func:`mponav.evaluation.executor.make_executor`, ``mponav bench --scheduler local``)
+they are fanned out and gathered in the same order, so the figures are the same (apart from
+the run times).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import os
 import re
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -71,10 +89,13 @@ __all__ = [
     "PROFILES",
     "bench_items",
     "bench_selection",
+    "bench_task",
     "broad_trial_number",
+    "estimator_parameters",
     "evaluate",
     "format_bench",
     "make_bench_estimators",
+    "parameters_block",
     "parse_trials",
     "profile_lines",
     "run_bench",
@@ -205,7 +226,16 @@ def make_bench_estimators(dataset: str, methods: Sequence[str],
     """Estimator instances: ``params`` ``{method: keyword arguments}`` (from
     :func:`mponav.profiles.select_params`), or without it the dataset's profile
     (:data:`PROFILES`)."""
-    from mponav.estimators import METHODS, PEER_PACKAGES, available_methods, make_estimator
+    from mponav.estimators import make_estimator
+
+    return {name: make_estimator(name, **kw)
+            for name, kw in _bench_kwargs(dataset, methods, params).items()}
+
+
+def _bench_kwargs(dataset: str, methods: Sequence[str],
+                  params: dict[str, dict] | None = None) -> dict[str, dict]:
+    """The keyword arguments of each method's estimator (:func:`make_bench_estimators`)."""
+    from mponav.estimators import METHODS, PEER_PACKAGES, available_methods
 
     out = {}
     table = PROFILES[dataset] if params is None else params
@@ -220,8 +250,66 @@ def make_bench_estimators(dataset: str, methods: Sequence[str],
         kw = dict(table.get(name, {}))
         if name in PEER_PACKAGES and no_mag:
             kw.setdefault("use_mag", False)
-        out[name] = make_estimator(name, **kw)
+        out[name] = kw
     return out
+
+
+# ---- parameters and notes for the JSON (compare, sweep and bench alike) -------------------
+
+def _jsonable(v):
+    """A parameter value as strict JSON, as ``mponav params --json`` writes it: NaN / inf as
+    the strings "nan" / "inf" (a NaN setting means "resolved from the log at run time", not
+    "none"), tuples as lists, nested parameter sets as objects."""
+    from mponav.profiles import _json_value
+
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return [_jsonable(x) for x in v.tolist()]
+    if isinstance(v, np.generic):
+        v = v.item()
+    return _json_value(v)
+
+
+def estimator_parameters(estimator) -> dict:
+    """Every parameter an estimator runs with, JSON-ready: its parameter dataclass in full
+    (an MPO's ``ahrs`` / ``ins`` part nested), or for a peer its library settings (null: the
+    library's own default) and ``use_mag``."""
+    p = getattr(estimator, "params", None)
+    if p is not None and dataclasses.is_dataclass(p):
+        return _jsonable(dataclasses.asdict(p))
+    out = dict(getattr(estimator, "settings", None) or {})
+    if hasattr(estimator, "use_mag"):
+        out["use_mag"] = bool(estimator.use_mag)
+    return _jsonable(out)
+
+
+def parameters_block(estimators: dict, selection: dict | None = None, **extra) -> dict:
+    """The ``parameters`` of a provenance block: ``{"methods": {name: every parameter}}``,
+    with the profile and overrides (``selection``, :meth:`Selection.as_dict`) and ``extra``."""
+    out: dict = {"methods": {name: estimator_parameters(e) for name, e in estimators.items()}}
+    if selection is not None:
+        out["selection"] = selection
+    out.update(extra)
+    return out
+
+
+#: Warnings a user never needs to see (Python hides them by default too).
+_QUIET_WARNINGS = (DeprecationWarning, PendingDeprecationWarning, ImportWarning, ResourceWarning)
+
+
+def warning_notes(caught) -> list[str]:
+    """Caught warnings as notes: one per category, the first message and how many more (as
+    the command line says them)."""
+    by_kind: dict[str, list[str]] = {}
+    for w in caught:
+        if issubclass(w.category, _QUIET_WARNINGS):
+            continue
+        by_kind.setdefault(w.category.__name__, []).append(" ".join(str(w.message).split()))
+    return [f"{kind}: {msgs[0]}" + (f" ({len(msgs) - 1} more like it)" if len(msgs) > 1 else "")
+            for kind, msgs in by_kind.items()]
 
 
 def bench_selection(dataset: str, methods: Sequence[str], profile: str | None = DATASET,
@@ -342,27 +430,76 @@ def _flat(dataset: str, r: dict) -> dict:
     return out
 
 
+#: the last trial a task read, ``(key, log, reader notes)``: the methods of a trial run one
+#: after the other (serially, or on one Dask worker) share one read of its file
+_LAST_READ: list = []
+
+
+def _read_once(path: Path, opts: dict):
+    """``(log, reader notes)`` of a trial, read again only when the file or options change."""
+    st = os.stat(path)
+    key = (str(path), repr(sorted(opts.items())), st.st_mtime_ns, st.st_size)
+    if _LAST_READ and _LAST_READ[0] == key:
+        return _LAST_READ[1], _LAST_READ[2]
+    _LAST_READ.clear()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        log = _read(path, opts)
+    notes = [str(n) for n in log.meta.get("notes") or []]
+    notes += [f"reading: {n}" for n in warning_notes(caught)]
+    _LAST_READ[:] = [key, log, notes]
+    return log, notes
+
+
+def bench_task(dataset: str, trial: str, path, opts: dict, method: str, kwargs: dict) -> dict:
+    """One method on one trial (a task of :meth:`Executor.map`): ``{"trial", "method",
+    "metrics", "notes" (the estimator's), "warnings" (those of the run, as notes),
+    "reader_notes", "imu_samples"}``."""
+    from mponav.estimators import make_estimator
+
+    log, reader_notes = _read_once(Path(path), opts)
+    estimator = make_estimator(method, **kwargs)
+    t0 = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        est = estimator.run(log)
+        if math.isnan(est.runtime_s):
+            est.runtime_s = time.perf_counter() - t0
+        metrics = evaluate(dataset, est, log)
+    return {"trial": trial, "method": method, "metrics": metrics,
+            "notes": [str(n) for n in (est.info or {}).get("notes", [])],
+            "warnings": warning_notes(caught), "reader_notes": reader_notes,
+            "imu_samples": len(log.imu)}
+
+
 def run_bench(dataset: str, *, data=None, methods: Sequence[str] = DEFAULT_METHODS,
               trials: Sequence[int] | None = None,
               progress: Callable[[int, int, str], None] | None = None,
               on_note: Callable[[str], None] | None = None,
               profile: str | None = DATASET, params=(), params_file=None,
-              selection=None) -> dict:
+              selection=None, executor=None) -> dict:
     """Run ``methods`` on every trial of ``dataset`` (see the module docstring).
 
     ``progress(done, total, label)`` is called before and after each run; ``on_note``
     receives each note once (reader notes of the first trial, estimator notes).
     Parameters: ``profile`` (a name, ``auto``, or :data:`DATASET`: the dataset's own
     profile, the default here), ``params`` (``KEY=VALUE`` entries) and ``params_file``
-    (TOML), see :func:`bench_selection`; or a ready ``selection``."""
+    (TOML), see :func:`bench_selection`; or a ready ``selection``.  ``executor``
+    (:func:`~mponav.evaluation.executor.make_executor`): None or a serial one runs the
+    tasks here in order (with ``progress``); one on Dask fans them out (its own progress
+    bar; ``progress`` is not called, the notes come once every run is back)."""
+    from mponav.evaluation.provenance import provenance
     from mponav.io.datadir import data_dir
 
     sel = selection if selection is not None else bench_selection(
         dataset, methods, profile, params, params_file)
     items = bench_items(dataset, data, trials)
+    kwargs = _bench_kwargs(dataset, methods, sel.params)
     estimators = make_bench_estimators(dataset, methods, sel.params)
-    total = len(items) * len(estimators)
-    done = 0
+    tasks = [{"dataset": dataset, "trial": trial, "path": path, "opts": dict(opts),
+              "method": name, "kwargs": kwargs[name]}
+             for trial, path, opts in items for name in estimators]
+    total = len(tasks)
     said: set[str] = set()
     notes: list[str] = []
 
@@ -373,30 +510,42 @@ def run_bench(dataset: str, *, data=None, methods: Sequence[str] = DEFAULT_METHO
             if on_note is not None:
                 on_note(text)
 
-    results: dict[str, dict] = {}
+    results: dict[str, dict] = {trial: {} for trial, _, _ in items}
+    method_notes: dict[str, list[str]] = {name: [] for name in estimators}
     n_samples = 0
     runtime = {name: 0.0 for name in estimators}
-    for trial, path, opts in items:
-        log = _read(path, opts)
-        n_samples += len(log.imu)
-        for n in log.meta.get("notes") or []:
-            note(f"{trial}: {n}" if dataset != "broad" else str(n))
-        results[trial] = {}
-        for name, estimator in estimators.items():
-            if progress is not None:
-                progress(done, total, f"{trial} {name}")
-            t0 = time.perf_counter()
-            est = estimator.run(log)
-            if math.isnan(est.runtime_s):
-                est.runtime_s = time.perf_counter() - t0
-            for n in (est.info or {}).get("notes", []):
-                if dataset != "broad" or "learned from the first" in n or "no GPS" in n:
-                    note(f"{name}: {n}")
-            results[trial][name] = evaluate(dataset, est, log)
-            runtime[name] += float(est.runtime_s)
-            done += 1
-            if progress is not None:
-                progress(done, total, f"{trial} {name}")
+
+    def take(out: dict) -> None:
+        nonlocal n_samples
+        trial, name = out["trial"], out["method"]
+        if not results[trial]:  # the first method of a trial: the log's own notes
+            n_samples += int(out["imu_samples"])
+            for n in out["reader_notes"]:
+                note(f"{trial}: {n}" if dataset != "broad" else str(n))
+        for n in out["notes"]:
+            if dataset != "broad" or "learned from the first" in n or "no GPS" in n:
+                note(f"{name}: {n}")
+        for n in out["warnings"]:
+            note(f"{name}: {n}")
+        own = list(dict.fromkeys(out["notes"] + out["warnings"]))
+        method_notes[name] += [n for n in own if n not in method_notes[name]]
+        results[trial][name] = {**out["metrics"], "notes": own}
+        runtime[name] += float(out["metrics"]["runtime_s"])
+
+    if executor is None or executor.client is None:  # serial, in order, as before
+        try:
+            for done, task in enumerate(tasks):
+                label = f"{task['trial']} {task['method']}"
+                if progress is not None:
+                    progress(done, total, label)
+                take(bench_task(**task))
+                if progress is not None:
+                    progress(done + 1, total, label)
+        finally:
+            _LAST_READ.clear()
+    else:
+        for out in executor.map(bench_task, tasks, desc=f"bench {dataset}"):
+            take(out)
     mean = {}
     for name in estimators:
         rows = [_flat(dataset, results[t][name]) for t in results]
@@ -405,9 +554,10 @@ def run_bench(dataset: str, *, data=None, methods: Sequence[str] = DEFAULT_METHO
     from mponav.io.datadir import DATASETS
 
     key = {"broad": "broad", "flight": "ansfl", "car": "comma2k19"}[dataset]
+    base = data_dir(data)
     return {
         "dataset": dataset,
-        "data_dir": str(data_dir(data)),
+        "data_dir": str(base),
         "protocol": PROTOCOLS[dataset],
         "credit": DATASETS[key]["credit"],
         "methods": list(estimators),
@@ -419,6 +569,12 @@ def run_bench(dataset: str, *, data=None, methods: Sequence[str] = DEFAULT_METHO
         "runtime_s": runtime,
         "samples": n_samples,
         "notes": notes,
+        "method_notes": method_notes,
+        "provenance": provenance(
+            parameters=parameters_block(estimators, sel.as_dict()),
+            data_files=[path for _, path, _ in items], data_base=base,
+            extra={"execution": executor.describe() if executor is not None
+                   else "serial (one process)"}),
     }
 
 
@@ -466,8 +622,8 @@ def format_bench(res: dict) -> str:
             lines.append(trial.ljust(tw) + "  " + "  ".join(
                 _f(r[m]["total_rmse_deg"], max(8, len(m)), 2) for m in methods))
         lines.append("")
-        lines += [f"mean over {len(res['trials'])} trial(s) "
-                  "(RMSE, degrees; time = sum of run times)", head, "-" * len(head)]
+        lines += [(f"mean over {len(res['trials'])} trial(s) "
+                   "(RMSE, degrees; time = sum of run times)"), head, "-" * len(head)]
         for m in methods:
             q = res["mean"][m]
             lines.append(m.ljust(nw) + "  " + "  ".join(_f(q[k], 11) for k in _MEAN_KEYS["broad"])
