@@ -130,11 +130,14 @@ def build_report(settings: ReportSettings, executor, *, data=None, argv=None,
                  log=print) -> tuple[dict, dict]:
     """Run every section on ``executor``; returns ``(results, series)``."""
     from mponav.estimators import available_methods
-    from mponav.evaluation.provenance import provenance
+    from mponav.evaluation.provenance import file_checksums, provenance
     from mponav.evaluation.realdata import BENCH_NAME, TUNED_PROFILE, real_datasets
     from mponav.io.datadir import data_dir
     from mponav.profiles import get_profile, params_report
 
+    # taken first: the commit and versions of the code that runs (not of a tree edited since)
+    prov = provenance(argv=argv, parameters=params_report(sorted(
+        m for m in (*AHRS_METHODS, *INS_METHODS) if m in available_methods())))
     have = set(available_methods())
     ahrs = [m for m in AHRS_METHODS if m in have]
     ins = [m for m in INS_METHODS if m in have]
@@ -257,8 +260,7 @@ def build_report(settings: ReportSettings, executor, *, data=None, argv=None,
         "real": {"data_dir": str(base), "logs": real, "summary": real_summary},
         "ins": {"runs": [_strip(r) for r in ins_res], "paired": ins_paired},
         "speed": speed,
-        "provenance": provenance(argv=argv, data_files=data_files, data_base=base,
-                                 parameters=params_report(sorted(set(ahrs + ins)))),
+        "provenance": {**prov, "data_files": file_checksums(data_files, base)},
     }
     return results, series
 
