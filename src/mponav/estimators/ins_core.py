@@ -719,8 +719,9 @@ def mag_ok(s, p, t, mag_b):
 
 
 @njit(cache=True)
-def reset_to_fix(s, p, row, t):
-    """Position and velocity := the GPS fix (after repeated rejections)."""
+def reset_to_fix(s, p, row, t, count=True):
+    """Position and velocity := the GPS fix (after repeated rejections: ``count`` adds one
+    to the gate resets; or after the yaw was found, see ``ins_ekf.ekf_gps``)."""
     d = ned_difference(row[1], row[2], row[3], s[S_NAV], s[S_NAV + 1], s[S_NAV + 2])
     v = row[4:7]
     vel_ok = np.isfinite(v[0]) and np.isfinite(v[1]) and np.isfinite(v[2])
@@ -732,7 +733,8 @@ def reset_to_fix(s, p, row, t):
     d += s[S_NAV + 3 : S_NAV + 6] * lag
     _shift(s, d)
     s[S_N_REJ_RUN] = 0.0
-    s[S_N_GATE_RESET] += 1.0
+    if count:
+        s[S_N_GATE_RESET] += 1.0
     s[S_T_POS] = row[0]
     return vel_ok
 

@@ -8,8 +8,12 @@ Kalman algebra: at every IMU sample ``P ← Φ P Φᵀ + Q dt`` with ``Φ = I + 
 current estimate and the step's specific force); updates in Joseph form with a linear solve
 (no inverse of S), a hard χ² gate (a measurement whose normalised innovation squared
 exceeds the gate is not used, and counted).  While the heading is still unknown (no
-magnetometer, vehicle not yet moving) the yaw row of every gain is zeroed, so that GPS
-velocity does not drag an arbitrary yaw through a linearisation that does not hold.
+magnetometer, the course not yet found to be a heading) the yaw row of every gain is
+zeroed, so that GPS velocity does not drag an arbitrary yaw through a linearisation that
+does not hold; and while the vehicle moves meanwhile (GPS speed ≥ ``FREEZE_MOVING_M_S``)
+the tilt and bias rows too, since the residual then comes from the acceleration turned by
+the unknown heading.  When the yaw is then set from the course, position, velocity and the
+tilt variance start again from that fix.
 The GPS course heading (``course_aid``, :mod:`mponav.estimators.ins_core`) is a scalar
 update after the velocity of each fix while moving and while the course test
 (``course_check``) finds the vehicle moving along its body x axis.
@@ -24,6 +28,7 @@ screening GPS fix, ``gps_k`` (IMU sample index of each fix).  ``info``: ``notes`
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -35,6 +40,14 @@ from mponav.estimators.common import prepare_run, progress_chunks
 from mponav.estimators.ins_core import InsParams
 from mponav.models import ins as model
 from mponav.models.ahrs import dcm_from_quat
+
+#: while the yaw is unknown (no magnetometer, the course not yet found to be a heading) and
+#: the GPS horizontal speed is at least this (m/s), the GPS updates correct position and
+#: velocity only: with the heading off by up to 180° the velocity residual comes from the
+#: rotated acceleration, and taken as tilt and bias evidence it tilted the simulated car
+#: by 20° before its first course (then 2.5 km off after a 30 s outage).  At rest the
+#: acceleration is nil and the updates level the filter as before.
+FREEZE_MOVING_M_S = 0.2
 
 __all__ = ["InsEkf", "ins_ekf_step"]
 
@@ -62,9 +75,11 @@ def ekf_predict(s, P, p, dt):
 
 
 @njit(cache=True)
-def kf_update(s, P, nu, H, r, gate, freeze_yaw):
+def kf_update(s, P, nu, H, r, gate, freeze):
     """Gated Kalman update with diagonal measurement variances ``r``.  Returns
-    ``(accepted, nis)``; a rejected measurement leaves state and P untouched."""
+    ``(accepted, nis)``; a rejected measurement leaves state and P untouched.  ``freeze``:
+    0 every state corrected, 1 not the yaw (unknown), 2 none of the attitude and biases
+    (the yaw unknown while moving: see :data:`FREEZE_MOVING_M_S`)."""
     m = nu.shape[0]
     PHt = P @ H.T
     S = H @ PHt
@@ -74,8 +89,10 @@ def kf_update(s, P, nu, H, r, gate, freeze_yaw):
     if not nis <= gate:
         return False, nis
     K = np.linalg.solve(S, PHt.T).T
-    if freeze_yaw:
+    if freeze == 1:
         K[8, :] = 0.0
+    elif freeze == 2:
+        K[6:15, :] = 0.0
     dx = K @ nu
     IKH = -K @ H
     for i in range(15):
@@ -135,13 +152,29 @@ def _reset_yaw_cov(P, p, v_g):
 @njit(cache=True)
 def ekf_gps(s, P, p, t, row, nis_row, lag):
     core.course_test(s, p, row)  # before any use of this fix's course as a heading
-    freeze = s[core.S_YAW_OK] == 0.0
     v_g = row[4:7]
     vel_ok = np.isfinite(v_g[0]) and np.isfinite(v_g[1]) and np.isfinite(v_g[2])
+    freeze = 0
+    if s[core.S_YAW_OK] == 0.0:
+        # an unknown yaw turns the mechanised acceleration by an arbitrary angle: while the
+        # vehicle moves, the GPS residual that makes is not tilt or bias evidence
+        moving = vel_ok and math.hypot(v_g[0], v_g[1]) >= FREEZE_MOVING_M_S
+        freeze = 2 if moving else 1
     reset = vel_ok and core.course_yaw_reset(s, p, v_g)
     if reset:
         _reset_yaw_cov(P, p, v_g)
-        freeze = False
+        if freeze == 2:
+            # position and velocity were integrated with the wrong heading: start them
+            # again from this fix, so their error is not taken for tilt once the yaw is free
+            _reinit_pos_vel(P, p, core.reset_to_fix(s, p, row, t, False))
+            # and the tilt may have taken some of it before the vehicle was fast enough
+            # for the freeze: its variance back to the initial one, uncorrelated
+            for i in (6, 7):
+                P[i, :] = 0.0
+                P[:, i] = 0.0
+                P[i, i] = p[core.P_P0_TILT] ** 2
+            return
+        freeze = 0
     lever = p[core.P_LEVER : core.P_LEVER + 3]
     nu, H = model.gps_position_innovation(s[core.S_NAV : core.S_NAV + 10], row[1], row[2], row[3],
                                           lever, lag)
@@ -172,7 +205,7 @@ def ekf_gps(s, P, p, t, row, nis_row, lag):
                 _reset_yaw_cov(P, p, v_g)
             elif ok:
                 acc, _ = kf_update(s, P, np.array([nu_c]), H, np.array([r]),
-                                   p[core.P_GATE_HEADING], False)
+                                   p[core.P_GATE_HEADING], 0)
                 if core.course_done(s, p, row[0], acc, nu_c):
                     _reset_yaw_cov(P, p, v_g)
 
@@ -197,7 +230,7 @@ def ins_ekf_step(s, P, p, t, gyr, acc, mags, gps, nis_out, P_out):
                 continue
             nu, H, _ = model.heading_innovation(s[core.S_NAV : core.S_NAV + 10], mags[i], p[core.P_DECL])
             ok, _ = kf_update(s, P, np.array([nu]), H, np.array([p[core.P_SIG_MAG] ** 2]),
-                              p[core.P_GATE_HEADING], False)
+                              p[core.P_GATE_HEADING], 0)
             if ok:
                 s[core.S_N_MAG] += 1.0
             else:
