@@ -2,7 +2,8 @@
 
 Prints figures; it is not a test.  The log is the simulated flight stretched to
 100 000 IMU samples (100 Hz, 1000 s).  Kernels are compiled (and cached) by a warm-up run
-first, so the figures are the steady-state cost.  Compare ratios within one run: shared
+first, so the figures are the steady-state cost.  VQF's ``updateBatch`` runs on the same
+samples in the same process, first, as the yardstick (the ratios are printed).  Compare ratios within one run: shared
 machines are noisy.
 
     python3 benchmarks/bench_ahrs.py [--samples N] [--stream-samples N]
@@ -43,6 +44,25 @@ def streaming_rate(name, log, n):
     return n / (time.perf_counter() - t0)
 
 
+def vqf_rate(log, repeats=3):
+    """VQF's ``updateBatch`` (6D, gyro and accelerometer) on the same IMU samples, median
+    of ``repeats``; None when vqf is not installed."""
+    try:
+        import vqf
+    except ImportError:
+        return None
+    gyr = np.ascontiguousarray(log.imu.gyr_b, dtype=float)
+    acc = np.ascontiguousarray(log.imu.acc_b, dtype=float)
+    dt = float(np.median(np.diff(log.imu.t)))
+    times = []
+    for _ in range(repeats):
+        f = vqf.VQF(dt)
+        t0 = time.perf_counter()
+        f.updateBatch(gyr, acc)
+        times.append(time.perf_counter() - t0)
+    return len(gyr) / float(np.median(times))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=100_000)
@@ -52,6 +72,9 @@ def main():
     log = simulate("flight", seed=0, duration_s=args.samples / 100.0)
     n = len(log.imu)
     print(f"log: simulated flight, {n} IMU samples at 100 Hz, mag 50 Hz, GPS 1 Hz")
+    ref = vqf_rate(log)
+    if ref is not None:
+        print(f"vqf  updateBatch {ref:12,.0f} samples/s (6D, median of 3; the yardstick)")
     for name in ("ekf", "mpo"):
         make_estimator(name).run(log.slice_time(0, 20.0))  # compile / load the cache
         times = []
@@ -62,7 +85,9 @@ def main():
         if name == "mpo":
             extra = (f"  gain recomputations {est.info['gain_recomputations']}, "
                      f"{est.info['gain_seconds']:.2f} s in observer_gain")
-        print(f"{name:4s} batch     {n / np.median(times):12,.0f} samples/s (median of 3){extra}")
+        rate = n / np.median(times)
+        vs = f", {rate / ref:.3f}x VQF" if ref else ""
+        print(f"{name:4s} batch     {rate:12,.0f} samples/s (median of 3{vs}){extra}")
         print(f"{name:4s} streaming {streaming_rate(name, log, args.stream_samples):12,.0f} samples/s "
               f"(first {args.stream_samples} samples, one step() call each)")
 
