@@ -42,6 +42,7 @@ import numpy as np
 from mponav.evaluation import report_tasks as tasks
 from mponav.evaluation.metrics import ANGLES
 from mponav.evaluation.paired import ALPHA, paired_stats, verdict
+from mponav.evaluation.report import _clean  # the JSON-ready copy of every mponav JSON
 
 __all__ = ["PAPER_TABLES", "ReportSettings", "build_report", "write_report"]
 
@@ -266,22 +267,6 @@ def build_report(settings: ReportSettings, executor, *, data=None, argv=None,
 
 
 # ---- writing -----------------------------------------------------------------------------
-
-def _clean(x):
-    if isinstance(x, dict):
-        return {str(k): _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _clean(x.tolist())
-    if isinstance(x, (np.floating, float)):
-        return float(x) if math.isfinite(x) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, np.bool_):
-        return bool(x)
-    return x
-
 
 def _f(x, p=3) -> str:
     try:
