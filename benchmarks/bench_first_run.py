@@ -67,7 +67,7 @@ def main(argv=None) -> int:
                                 "MPONAV_NUMBA_CACHE")}
             env.update(XDG_CACHE_HOME=str(cache), OPENBLAS_NUM_THREADS="1")
             cmd = [sys.executable, "-m", "mponav", "-q", "run", str(log_dir), "--method", m,
-                   "--out", str(tmp / f"{m}.csv"), "--overwrite"]
+                   "--out", str(tmp / f"{m}.csv")]
             first = _timed(cmd, env)
             warm = statistics.median(_timed(cmd, env) for _ in range(a.warm))
             print(f"{m:<10} {first:>12.2f} {warm:>11.2f}", flush=True)

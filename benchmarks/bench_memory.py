@@ -81,7 +81,7 @@ def main(argv=None) -> int:
             rows = sum(1 for _ in (d / "imu.csv").open()) - 1
             size = (d / "imu.csv").stat().st_size / 2**20
             peak, wall = _run([sys.executable, "-m", "mponav", "-q", "run", str(d), "--method",
-                               a.method, "--out", str(tmp / f"est{h}.csv"), "--overwrite"])
+                               a.method, "--out", str(tmp / f"est{h}.csv")])
             peaks[h] = peak
             print(f"{h:>5}h {rows:>10} {size:>12.0f} {peak:>13.0f} {wall:>8.1f}", flush=True)
         if len(hours) > 1:
