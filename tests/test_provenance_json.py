@@ -107,12 +107,11 @@ def test_sweep_on_dask_gives_the_serial_numbers_and_provenance(car_dir, tmp_path
 def test_bench_json_has_provenance_and_notes_per_method(tmp_path, capsys):
     from mponav.errors import ConfigError, LogFormatError
     from mponav.evaluation.bench import bench_items
-    from mponav.io.datadir import data_dir
 
     try:
         ((trial, path, _),) = bench_items("broad", trials=[1])
-    except (LogFormatError, ConfigError) as exc:
-        pytest.skip(f"BROAD trial 1 not in the data directory ({data_dir()}): {exc}")
+    except (LogFormatError, ConfigError) as exc:  # no data directory, or no trial 1 in it
+        pytest.skip(f"BROAD trial 1 is not available: {exc}")
     out = tmp_path / "bench.json"
     rc = main(["-q", "bench", "broad", "--trials", "1", "--methods", "ekf", "--json", str(out)])
     assert rc == 0, capsys.readouterr().err

@@ -152,3 +152,29 @@ def test_report_cli_errors_are_one_line(tmp_path, capsys):
     code = main(["report", "--quick", "--scheduler", "tcp://127.0.0.1:9", "--out", str(tmp_path)])
     err = capsys.readouterr().err
     assert code == 2 and "cannot reach the Dask scheduler" in err and "Traceback" not in err
+
+
+def test_report_without_a_data_directory_says_so(monkeypatch, tmp_path):
+    """A fresh checkout (CI) has no data directory: the real-data section says so and the
+    rest of the report is written; a --data that does not exist is an error."""
+    from mponav.evaluation.report_build import ReportSettings, build_report, write_report
+    from mponav.io import datadir
+
+    monkeypatch.delenv(datadir.ENV_VAR, raising=False)
+    monkeypatch.setattr(datadir, "_project_root", lambda: tmp_path / "checkout")
+    tiny = ReportSettings(seeds=2, paper_duration_s=20.0, seed_duration_s=20.0,
+                          spread_scenarios=("car",), sweep_horizons=(2.0,), sweep_terms=(3,),
+                          sweep_duration_s=10.0, ins_scenarios=("car",), ins_duration_s=30.0,
+                          ins_outage=(15.0, 20.0), ins_variants=("default",),
+                          speed_samples=2000, real_quick=True, peers=(), speed_methods=("ekf",),
+                          quick=True)
+    ex = make_executor("none", progress=False)
+    results, series = build_report(tiny, ex, log=lambda *_: None)
+    assert results["real"]["data_dir"] is None and "no data directory" in results["real"]["no_data"]
+    assert results["real"]["logs"] == [] and results["provenance"]["data_files"] == []
+    write_report(results, series, tmp_path / "out")
+    md = (tmp_path / "out" / "report.md").read_text()
+    assert "No real data: no data directory" in md
+    json.loads((tmp_path / "out" / "results.json").read_text())  # strict JSON
+    assert main(["report", "--quick", "--data", str(tmp_path / "nowhere"), "--out",
+                 str(tmp_path / "o2")]) == 2

@@ -139,6 +139,16 @@ def build_report(settings: ReportSettings, executor, *, data=None, argv=None,
     # taken first: the commit and versions of the code that runs (not of a tree edited since)
     prov = provenance(argv=argv, parameters=params_report(sorted(
         m for m in (*AHRS_METHODS, *INS_METHODS) if m in available_methods())))
+    # the data directory first: a wrong --data fails before anything runs; none found at
+    # all (a fresh checkout, CI) leaves the real-data section saying so
+    from mponav.errors import MponavError
+
+    try:
+        base, no_data = data_dir(data), None
+    except MponavError as exc:
+        if data is not None:
+            raise
+        base, no_data = None, " ".join(str(exc).split())
     have = set(available_methods())
     ahrs = [m for m in AHRS_METHODS if m in have]
     ins = [m for m in INS_METHODS if m in have]
@@ -174,8 +184,7 @@ def build_report(settings: ReportSettings, executor, *, data=None, argv=None,
                            "duration_s": settings.paper_duration_s}], "magnetometer calibration")[0]
 
     # 5. real data
-    base = data_dir(data)
-    items = real_datasets(base, quick=settings.real_quick) if base.is_dir() else []
+    items = real_datasets(base, quick=settings.real_quick) if base is not None else []
     real_items = []
     for ds, name, path, opts in items:
         prof = TUNED_PROFILE.get(ds)
@@ -238,7 +247,7 @@ def build_report(settings: ReportSettings, executor, *, data=None, argv=None,
                          for key, figs in by.items()} for ds, by in real_summary.items()}
 
     series = {"paper": {r["scenario"]: r["series"] for r in paper},
-              "magcal": magcal["series"],
+              "magcal": magcal.get("series"),
               "ins": {r["scenario"]: r["series"] for r in ins_res if "series" in r},
               "spread": spread_by, "real": real}
     data_files = sorted({r["path"] for r in real})
@@ -258,10 +267,11 @@ def build_report(settings: ReportSettings, executor, *, data=None, argv=None,
                    "per_seed": {sc: rs for sc, rs in spread_by.items()},
                    "summary": spread_summary, "paired": spread_paired, "alpha": ALPHA},
         "magcal": _strip(magcal),
-        "real": {"data_dir": str(base), "logs": real, "summary": real_summary},
+        "real": {"data_dir": None if base is None else str(base), "no_data": no_data,
+                 "logs": real, "summary": real_summary},
         "ins": {"runs": [_strip(r) for r in ins_res], "paired": ins_paired},
         "speed": speed,
-        "provenance": {**prov, "data_files": file_checksums(data_files, base)},
+        "provenance": {**prov, "data_files": file_checksums(data_files, base) if data_files else []},
     }
     return results, series
 
@@ -312,11 +322,12 @@ def _figures(results: dict, series: dict) -> list[tuple[str, str, str, bytes]]:
                      f"{sc}: MAE per seed (varied trajectories), EKF against MPO, seeds paired",
                      F.spread_figure(vals, title=f"{sc}: MAE over {len(by)} seeds", ylabel="MAE (deg)")))
     m = series["magcal"]
-    figs.append(("magcal", "magcal.png", ("Harmonic calibration against the GPS course: the "
-                 "magnetometer heading error on the evaluation drive, before and after"),
-                 F.magcal_figure(m["heading_deg"], m["before_deg"], m["after_deg"],
-                                 fit_heading_deg=m["fit_heading_deg"], fit_err_deg=m["fit_err_deg"],
-                                 title="harmonic calibration (fit on seed 0, shown on seed 1)")))
+    if m is not None:
+        figs.append(("magcal", "magcal.png", ("Harmonic calibration against the GPS course: the "
+                     "magnetometer heading error on the evaluation drive, before and after"),
+                     F.magcal_figure(m["heading_deg"], m["before_deg"], m["after_deg"],
+                                     fit_heading_deg=m["fit_heading_deg"], fit_err_deg=m["fit_err_deg"],
+                                     title="harmonic calibration (fit on seed 0, shown on seed 1)")))
     broad = [r for r in results["real"]["logs"] if r["dataset"] == "broad" and not r.get("error")]
     if broad:
         keys = []
@@ -417,7 +428,16 @@ def _sections(results: dict) -> dict[str, list[str]]:
     out["spread"] = lines
     # 4. magcal
     m = results["magcal"]
-    out["magcal"] = [
+    if m.get("error"):
+        out["magcal"] = [(f"The harmonic fit against the GPS course on the simulated car drive "
+                         f"(seed {m['seed_fit']}) was refused: {m['error']}."), ""]
+    else:
+        out["magcal"] = _magcal_text(m)
+    return _real_sections(results, out)
+
+
+def _magcal_text(m: dict) -> list[str]:
+    return [
         f"The paper's harmonic model δψ = A + B sin ψ + C cos ψ + D sin 2ψ + E cos 2ψ (eq. 8) fitted "
         f"by least squares (eq. 10-14) against the GPS course on the simulated car drive (seed "
         f"{m['seed_fit']}, {m['fit_pairs']} pairs, {m['n_terms']} terms), then applied (eq. 15) on "
@@ -425,8 +445,15 @@ def _sections(results: dict) -> dict[str, list[str]]:
         f"magnetometer heading error against the GPS course, MAE **{_f(m['mae_before_deg'], 2)}° → "
         f"{_f(m['mae_after_deg'], 2)}°** ({_f(m['improvement'], 1)}×). Coefficients (deg): "
         + ", ".join(f"{k} = {_f(v, 3)}" for k, v in zip("ABCDE", m["coefficients_deg"])) + ".", ""]
+
+
+def _real_sections(results: dict, out: dict[str, list[str]]) -> dict[str, list[str]]:
+    """Sections 5 to 7 of :func:`_sections`."""
     # 5. real
     rl = results["real"]
+    if rl["data_dir"] is None:
+        out["real"] = [f"No real data: {rl.get('no_data') or 'no data directory'}.", ""]
+        return _rest_sections(results, out)
     lines = [(f"Data directory: `{rl['data_dir']}`. Figures (degrees): BROAD total RMSE of its "
              "protocol (mean over trials); elsewhere the MAE of roll and pitch and of the heading "
              "after removing one constant offset (and the raw heading MAE). Defaults first; a "
@@ -452,6 +479,11 @@ def _sections(results: dict) -> dict[str, list[str]]:
     for r in bad:
         lines.append(f"- {r['dataset']}/{r['log']}: {r['error']}")
     out["real"] = lines
+    return _rest_sections(results, out)
+
+
+def _rest_sections(results: dict, out: dict[str, list[str]]) -> dict[str, list[str]]:
+    """Sections 6 and 7 (INS, speed) of :func:`_sections`."""
     # 6. INS
     ins = results["ins"]
     lines = [(f"Loosely coupled INS/GPS on simulated logs with one GPS outage "

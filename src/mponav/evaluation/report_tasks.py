@@ -241,8 +241,14 @@ def magcal_run(scenario: str, seed_fit: int, seed_eval: int, duration_s: float |
         res = gps_course_pairs(_sensors_only(log), gps_time_offset_s="auto")
         return res.pairs.psi_meas, wrap_pi(res.pairs.psi_ref - decl), res.notes
 
+    from mponav.errors import MponavError
+
     pm_fit, pr_fit, notes = pairs(seed_fit)
-    cal = HarmonicCalibration.fit(pm_fit, pr_fit, terms="auto")
+    try:
+        cal = HarmonicCalibration.fit(pm_fit, pr_fit, terms="auto")
+    except MponavError as exc:  # a drive too short or too straight: the fit refuses, and says why
+        return {"scenario": scenario, "seed_fit": seed_fit, "seed_eval": seed_eval,
+                "error": " ".join(str(exc).split()), "notes": notes}
     pm, pr, notes_eval = pairs(seed_eval)
     before = np.degrees(wrap_pi(pr - pm))
     after = np.degrees(wrap_pi(pr - cal.apply(pm)))
