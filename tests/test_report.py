@@ -51,7 +51,7 @@ def reports(tmp_path_factory):
 
 
 def test_report_json_has_the_seeds_the_p_values_and_the_provenance(reports):
-    d, r = reports["local"]
+    _d, r = reports["local"]
     sp = r["spread"]
     assert sp["seeds"] == list(range(SEEDS))
     for sc in ("car", "flight"):
@@ -94,7 +94,7 @@ def test_dask_and_serial_reports_give_the_same_numbers(reports):
 
 
 def test_report_html_is_self_contained_with_every_figure(reports):
-    d, r = reports["local"]
+    d, _r = reports["local"]
     page = (d / "report.html").read_text()
     figures = sorted(p.name for p in (d / "figures").glob("*.png"))
     assert len(figures) >= 10
@@ -148,6 +148,9 @@ def test_paired_stats_closed_forms():
 def test_report_cli_errors_are_one_line(tmp_path, capsys):
     assert main(["report", "--seeds", "0", "--out", str(tmp_path)]) == 2
     assert "--seeds must be >= 1" in capsys.readouterr().err
+    (tmp_path / "a-file").write_text("x")
+    assert main(["report", "--quick", "--out", str(tmp_path / "a-file")]) == 2  # before any run
+    assert "exists and is not a folder" in capsys.readouterr().err
     pytest.importorskip("distributed")
     code = main(["report", "--quick", "--scheduler", "tcp://127.0.0.1:9", "--out", str(tmp_path)])
     err = capsys.readouterr().err

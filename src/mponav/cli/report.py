@@ -47,9 +47,16 @@ def add_arguments(p) -> None:
 
 
 def handler(args, ui) -> int:
+    from pathlib import Path
+
+    from mponav.errors import ConfigError
     from mponav.evaluation.executor import make_executor
     from mponav.evaluation.report_build import ReportSettings, build_report, write_report
 
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():  # said now, not after minutes of running
+        raise ConfigError(f"--out {out}: exists and is not a folder")
+    out.mkdir(parents=True, exist_ok=True)  # an unwritable place fails here too
     seeds = args.seeds if args.seeds is not None else (QUICK_SEEDS if args.quick else DEFAULT_SEEDS)
     settings = ReportSettings.quick_set(seeds) if args.quick else ReportSettings(seeds=seeds)
     argv = getattr(args, "_argv", None)
