@@ -51,22 +51,9 @@ sys.path.insert(0, str(Path(__file__).parent))
 import realdata_defaults as rd
 
 from mponav.estimators import make_estimator
-from mponav.evaluation.metrics import ANGLES, angle_stats, euler_errors
+from mponav.evaluation.metrics import ANGLES
 from mponav.evaluation.paired import paired_stats
-from mponav.log import SensorLog
-from mponav.sim import simulate
-
-
-def _sensors_only(log) -> SensorLog:
-    """The log an estimator gets: no reference, no simulator truth in the metadata."""
-    meta = {k: v for k, v in log.meta.items() if k != "truth"}
-    return SensorLog(imu=log.imu, mag=log.mag, gps=log.gps, reference=None, meta=meta)
-
-
-def _sim_mae(method: str, log) -> dict:
-    est = make_estimator(method).run(_sensors_only(log))
-    _, err = euler_errors(est, log.reference)
-    return {a: angle_stats(err[:, k])["mae_deg"] for k, a in enumerate(ANGLES)}
+from mponav.evaluation.report_tasks import sensors_only, seed_run
 
 
 def _paired(x, y, boot: int, boot_seed: int) -> dict:
@@ -98,20 +85,19 @@ def _row(name, angle, s):
 
 
 def run_sim(scenarios, seeds, methods, duration, t0) -> dict:
+    """Every scenario-seed through :func:`mponav.evaluation.report_tasks.seed_run` (the
+    report's spread section: the same logs, the same scoring)."""
     res = {sc: {m: [] for m in methods} for sc in scenarios}
     for sc in scenarios:
         for seed in seeds:
             t_seed = time.perf_counter()
-            log = simulate(sc, seed=seed, duration_s=duration, gps_rate_hz=1.0,
-                           vary_trajectory=True)
+            out = seed_run(sc, seed, duration, list(methods))["methods"]
             figs = []
             for m in methods:
-                try:
-                    r = _sim_mae(m, log)
-                except Exception as exc:  # say so, count it as a dropped pair
-                    print(f"# {sc} seed {seed} {m}: {type(exc).__name__}: {exc}", file=sys.stderr)
-                    r = dict.fromkeys(ANGLES, math.nan)
-                res[sc][m].append({"seed": seed, **r})
+                r = out[m]
+                if "error" in r:  # said, and counted as a dropped pair
+                    print(f"# {sc} seed {seed} {m}: {r['error']}", file=sys.stderr)
+                res[sc][m].append({"seed": seed, **{a: r[a] for a in ANGLES}})
                 figs.append(f"{m} " + "/".join(_f(r[a], ".2f") for a in ANGLES))
             print(f"# {sc} seed {seed}: {'  '.join(figs)} (r/p/y MAE deg; "
                   f"{time.perf_counter() - t_seed:.1f} s, total {time.perf_counter() - t0:.0f} s)",
@@ -135,7 +121,7 @@ def run_real(data, methods, t0) -> dict:
         rows = {}
         for m in methods:
             try:
-                est = make_estimator(m).run(_sensors_only(log))
+                est = make_estimator(m).run(sensors_only(log))
                 rows[m] = {"log": name, **rd._score(dataset, est, log)}
             except Exception as exc:
                 print(f"# {dataset}/{name} {m}: {type(exc).__name__}: {exc}", file=sys.stderr)

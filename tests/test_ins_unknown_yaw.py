@@ -16,7 +16,7 @@ from mponav.estimators import make_estimator
 from mponav.estimators.ins_ekf import FREEZE_MOVING_M_S
 from mponav.evaluation.metrics import attitude_metrics
 from mponav.evaluation.nav_metrics import errors_at
-from mponav.evaluation.report_tasks import _sensors_only
+from mponav.evaluation.report_tasks import sensors_only
 from mponav.sim import simulate
 
 OUTAGE = (150.0, 180.0)
@@ -29,7 +29,7 @@ def test_no_magnetometer_car_keeps_its_tilt_and_its_position(seed):
     the restart from the fix).  After: about 0.13° and 24 m (the EKF with a magnetometer:
     0.14° and 18 m on average over 30 seeds)."""
     log = simulate("car", seed=seed, duration_s=300.0, gps_outages=[OUTAGE], vary_trajectory=True)
-    est = make_estimator("ins-ekf", use_mag=False).run(_sensors_only(log))
+    est = make_estimator("ins-ekf", use_mag=False).run(sensors_only(log))
     m = attitude_metrics(est, log.reference)
     assert m["roll"]["mae_deg"] < 0.4 and m["pitch"]["mae_deg"] < 0.4, (m["roll"], m["pitch"])
     end = errors_at(est, log.reference, [OUTAGE[1]])[0]
@@ -46,7 +46,7 @@ def test_at_rest_the_gps_still_levels_the_filter():
     log = simulate("car", seed=13, duration_s=10.0, vary_trajectory=True)  # parked, yaw unknown
     speed = np.hypot(log.gps.v_n[:, 0], log.gps.v_n[:, 1])  # GPS noise only (σ 0.1 m/s)
     assert np.median(speed) < FREEZE_MOVING_M_S
-    est = make_estimator("ins-ekf", use_mag=False).run(_sensors_only(log))
+    est = make_estimator("ins-ekf", use_mag=False).run(sensors_only(log))
     m = attitude_metrics(est, log.reference)
     assert m["roll"]["mae_deg"] < 0.5 and m["pitch"]["mae_deg"] < 0.5
     assert est.info["counts"]["position_updates"] >= 7

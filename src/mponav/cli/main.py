@@ -47,6 +47,7 @@ from pathlib import Path
 
 from mponav._version import __version__
 from mponav.errors import ConfigError, MissingStreamError, MponavError
+from mponav.evaluation.notes import warning_notes as _warning_notes
 
 __all__ = ["COMMANDS", "Command", "Ui", "build_parser", "main"]
 
@@ -243,23 +244,6 @@ def _run_one(name: str, estimator, log, ui: Ui, mag_cal, printed: list[str],
 
 
 #: Warnings a user never needs to see (Python hides them by default too).
-_QUIET_WARNINGS = (DeprecationWarning, PendingDeprecationWarning, ImportWarning, ResourceWarning)
-
-
-def _warning_notes(caught) -> list[str]:
-    """One line per warning category: the first message and how many more there were."""
-    by_kind: dict[str, list[str]] = {}
-    for w in caught:
-        if issubclass(w.category, _QUIET_WARNINGS):
-            continue
-        by_kind.setdefault(w.category.__name__, []).append(_one_line(w.message))
-    out = []
-    for kind, msgs in by_kind.items():
-        more = f" ({len(msgs) - 1} more like it)" if len(msgs) > 1 else ""
-        out.append(f"{kind}: {msgs[0]}{more}")
-    return out
-
-
 def _topic(note: str) -> str:
     """What a note is about: a missing stream ("no gps", "no magnetometer"), skipped samples
     ("non-finite"), else the note itself."""

@@ -70,6 +70,7 @@ from pathlib import Path
 import numpy as np
 
 from mponav.errors import ConfigError, LogFormatError, MponavError
+from mponav.evaluation.notes import warning_notes
 from mponav.profiles import (
     BROAD_PARAMS,
     BROAD_TUNING,
@@ -294,22 +295,6 @@ def parameters_block(estimators: dict, selection: dict | None = None, **extra) -
         out["selection"] = selection
     out.update(extra)
     return out
-
-
-#: Warnings a user never needs to see (Python hides them by default too).
-_QUIET_WARNINGS = (DeprecationWarning, PendingDeprecationWarning, ImportWarning, ResourceWarning)
-
-
-def warning_notes(caught) -> list[str]:
-    """Caught warnings as notes: one per category, the first message and how many more (as
-    the command line says them)."""
-    by_kind: dict[str, list[str]] = {}
-    for w in caught:
-        if issubclass(w.category, _QUIET_WARNINGS):
-            continue
-        by_kind.setdefault(w.category.__name__, []).append(" ".join(str(w.message).split()))
-    return [f"{kind}: {msgs[0]}" + (f" ({len(msgs) - 1} more like it)" if len(msgs) > 1 else "")
-            for kind, msgs in by_kind.items()]
 
 
 def bench_selection(dataset: str, methods: Sequence[str], profile: str | None = DATASET,

@@ -330,23 +330,11 @@ def _figures(results: dict, series: dict) -> list[tuple[str, str, str, bytes]]:
                                      title="harmonic calibration (fit on seed 0, shown on seed 1)")))
     broad = [r for r in results["real"]["logs"] if r["dataset"] == "broad" and not r.get("error")]
     if broad:
-        keys = []
-        for r in broad:
+        shown: dict[str, list[float]] = {}  # the defaults and the peers, per trial
+        for i, r in enumerate(broad):
             for row in r["rows"]:
-                k = f"{row['method']} ({row['params']})" if row["params"] != "default" and \
-                    row["params"] != "peer default" else row["method"]
-                if k not in keys:
-                    keys.append(k)
-        vals = {k: [] for k in keys}
-        for r in broad:
-            got = {}
-            for row in r["rows"]:
-                k = f"{row['method']} ({row['params']})" if row["params"] not in ("default", "peer default") \
-                    else row["method"]
-                got[k] = row.get("total", math.nan)
-            for k in keys:
-                vals[k].append(got.get(k, math.nan))
-        shown = {k: v for k, v in vals.items() if "(" not in k}  # defaults and peers
+                if row["params"] in ("default", "peer default"):
+                    shown.setdefault(row["method"], [math.nan] * len(broad))[i] = row.get("total", math.nan)
         figs.append(("real", "broad_trials.png", "BROAD: total RMSE per trial, defaults and peers",
                      F.trial_bars([r["log"] for r in broad], shown, ylabel="total RMSE (deg)",
                                   title="BROAD trials")))

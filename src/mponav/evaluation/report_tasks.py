@@ -26,6 +26,7 @@ __all__ = [
     "paper_run",
     "real_run",
     "seed_run",
+    "sensors_only",
     "speed_run",
     "sweep_cell",
 ]
@@ -37,7 +38,7 @@ PEERS = ("vqf", "vqf-offline", "fusion", "madgwick")
 SERIES_POINTS = 3000
 
 
-def _sensors_only(log) -> SensorLog:
+def sensors_only(log) -> SensorLog:
     """The log an estimator gets: no reference, no simulator truth in the metadata."""
     meta = {k: v for k, v in log.meta.items() if k != "truth"}
     return SensorLog(imu=log.imu, mag=log.mag, gps=log.gps, reference=None, meta=meta)
@@ -48,7 +49,7 @@ def _run(method: str, log, **params):
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # a run's warnings are in its notes
-        return make_estimator(method, **params).run(_sensors_only(log))
+        return make_estimator(method, **params).run(sensors_only(log))
 
 
 def _angle_table(est, ref) -> tuple[dict, np.ndarray, np.ndarray]:
@@ -116,22 +117,19 @@ def seed_run(scenario: str, seed: int, duration_s: float | None, methods: list[s
 def sweep_cell(scenario: str, seed: int, duration_s: float, method: str, horizon_s: float | None,
                n_terms: int | None) -> dict:
     """One cell of the paper's Table 4 (``horizon_s`` / ``n_terms`` None: ``method`` at its
-    defaults, the EKF baseline row).  Run time: the estimator's own, after a warm-up."""
+    defaults, the EKF baseline row): :func:`mponav.evaluation.sweep.sweep_task`, the cell of
+    ``mponav sweep``, on a simulated log, its row flattened (MAE and std per angle)."""
+    from mponav.evaluation.sweep import sweep_task
     from mponav.sim import simulate
 
+    # as `mponav sweep` runs: on the whole log (no estimator reads its reference,
+    # tests/test_no_reference.py), scored against that reference
     log = simulate(scenario, seed=seed, duration_s=duration_s)
-    kw = {} if horizon_s is None else {"horizon_s": horizon_s, "n_terms": n_terms}
-    _run(method, log.slice_time(log.imu.t[0], log.imu.t[0] + 2.0), **kw)  # load the kernels
-    est = _run(method, log, **kw)
-    table, _, _ = _angle_table(est, log.reference)
+    r = sweep_task(log, method, {}, horizon_s, n_terms, None, 0.0)["row"]
     row = {"method": method, "horizon_s": horizon_s, "n_terms": n_terms,
-           **{a: table[a]["mae_deg"] for a in ANGLES},
-           **{f"{a}_std": table[a]["std_deg"] for a in ANGLES},
-           "runtime_s": float(est.runtime_s),
-           "us_per_sample": 1e6 * float(est.runtime_s) / max(len(est.t), 1)}
-    for key in ("gain_recomputations", "gain_seconds"):
-        if key in (est.info or {}):
-            row[key] = est.info[key]
+           **{a: r[a]["mae_deg"] for a in ANGLES}, **{f"{a}_std": r[a]["std_deg"] for a in ANGLES}}
+    row.update({k: r[k] for k in ("runtime_s", "us_per_sample", "gain_recomputations",
+                                  "gain_seconds") if k in r})
     return row
 
 
@@ -237,8 +235,8 @@ def magcal_run(scenario: str, seed_fit: int, seed_eval: int, duration_s: float |
 
     def pairs(seed):
         log = simulate(scenario, seed=seed, duration_s=duration_s, vary_trajectory=seed != 0)
-        decl, _ = resolve_declination(_sensors_only(log))
-        res = gps_course_pairs(_sensors_only(log), gps_time_offset_s="auto")
+        decl, _ = resolve_declination(sensors_only(log))
+        res = gps_course_pairs(sensors_only(log), gps_time_offset_s="auto")
         return res.pairs.psi_meas, wrap_pi(res.pairs.psi_ref - decl), res.notes
 
     from mponav.errors import MponavError
