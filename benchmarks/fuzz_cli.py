@@ -517,7 +517,10 @@ def m_meta(folder, rng):
         noticed = noticed and not (key in ("skipped_samples", "duplicate_samples",
                                            "out_of_order_samples") and isinstance(v, dict) and all(
             isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in v.values()))
-        noticed = noticed and not (key in ("frames",) and v in ({},))
+        # frames without "body"/"nav" state nothing: the format's FRD/NED hold (readers keep
+        # descriptive entries there, e.g. "reference" or "mounting_deg")
+        noticed = noticed and not (key in ("frames",) and isinstance(v, dict)
+                                   and not ({"body", "nav"} & set(v)))
         noticed = noticed and not (key in ("units",) and v in ({},))
         noticed = noticed and not (key in ("date", "start_time_utc", "start_date") and v is None)
         noticed = noticed and not (key in ("position_known",) and isinstance(v, bool))
@@ -646,7 +649,7 @@ def b_field(path, rng):
 def b_values(path, rng):
     f = _load_broad(path)
     key = rng.choice(["imu_gyr", "imu_acc", "imu_mag", "opt_quat", "movement"])
-    a = np.array(f[key], dtype=float)
+    a = np.array(np.real(f[key]), dtype=float)  # an earlier mutation may have made it complex
     v = rng.choice([np.nan, np.inf, -np.inf, 1e308, -1e308, 1e20, 1e6, 0.0, -5.0, 3.0])
     where = rng.choice(["one", "block", "all", "column", "last"])
     n = len(a)
@@ -826,8 +829,15 @@ def run_argv(argv, *, debug=False) -> dict:
             "seconds": time.perf_counter() - t0}
 
 
+#: the run's note on output rows left NaN because the reader dropped their IMU input
+_DROPPED_ROWS = re.compile(r"note: (\d+) rows? (?:is|are) NaN: the reader dropped")
+
+
 def _notes(stderr: str) -> set[str]:
-    return {l for l in stderr.splitlines() if l.startswith("note:")}
+    """The notes, and the line that names the log's streams (a stream file that is gone is
+    said there: ``convert`` has no note for a log without GPS, which is a valid log)."""
+    return {l if l.startswith("note:") else l[l.index("; streams: ") + 2:]
+            for l in stderr.splitlines() if l.startswith("note:") or "; streams: " in l}
 
 
 def check(case: dict, r: dict, baseline: dict | None) -> list[str]:
@@ -872,10 +882,14 @@ def _output_finite(case, r) -> bool:
     d = Path(case["dir"])
     cmd = case["command"]
     try:
-        if cmd == "run":  # finite from the first estimate on (an INS aligns first: NaN, noted)
+        if cmd == "run":  # finite from the first estimate on (an INS aligns first: NaN, noted),
+            # but for the rows whose IMU input the reader dropped, which the CLI counts
             a = np.loadtxt(d / "out.csv", delimiter=",", skiprows=1, ndmin=2)
             fin = np.isfinite(a).all(axis=1)
-            return a.size > 0 and fin.any() and bool(fin[np.argmax(fin):].all())
+            said = _DROPPED_ROWS.search(r["stderr"])
+            allowed = int(said.group(1)) if said else 0
+            return (a.size > 0 and fin.any()
+                    and int(np.count_nonzero(~fin[np.argmax(fin):])) <= allowed)
         if cmd == "compare":
             return not re.search(r"\bnan\b|\binf\b", r["stdout"], re.I)
         if cmd == "calibrate":

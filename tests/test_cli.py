@@ -572,3 +572,24 @@ def test_help_lists_the_formats_and_the_methods(capsys):
     flat = " ".join(out.split())
     assert code == 0
     assert all(f in flat for f in FORMATS) and all(m in flat.replace("- ", "-") for m in METHODS)
+
+
+def test_run_of_an_ins_that_never_aligns_is_an_error_not_rows_of_nan(capsys, tmp_path):
+    """A moving car whose GPS fixes but the first are implausible (altitude 1000x, dropped by
+    the reader): no fix after the alignment time, so the INS cannot align; exit 2 and no
+    file, not rows of NaN."""
+    from mponav.io import write_native
+    from mponav.sim import simulate
+
+    d = tmp_path / "log"
+    write_native(simulate("car", seed=0, duration_s=60.0).slice_time(30.0, 50.0), d)
+    lines = (d / "gps.csv").read_text().splitlines()
+    col = lines[0].split(",").index("alt")
+    rows = [r.split(",") for r in lines[1:]]
+    for r in rows[1:]:
+        r[col] = str(float(r[col]) * 1000 + 2e5)
+    (d / "gps.csv").write_text("\n".join([lines[0], *(",".join(r) for r in rows)]) + "\n")
+    out = tmp_path / "est.csv"
+    code, _, err = run_cli(capsys, "run", d, "-m", "ins-ekf", "-o", out)
+    assert code == 2 and not out.exists()
+    assert "ins-ekf gave no estimate (never aligned" in one_line_error(err) and str(d) in err

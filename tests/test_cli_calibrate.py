@@ -302,15 +302,31 @@ def test_two_directions_fall_back_to_three_terms_one_direction_refused(drives, c
 
 
 @pytest.mark.realdata
-def test_neu_car_circles_harmonic_refused_with_the_reason_ellipsoid_fits(capsys, tmp_path):
+def test_neu_car_circles_harmonic_removes_the_hard_iron_first_and_runs(capsys, tmp_path):
     from test_mag_calibration import neu_path
 
     path = neu_path()
     f = tmp_path / "neu.json"
     rc, out, err = _run(capsys, "calibrate", path, "--method", "harmonic", "--out", f)
     assert "GPS times shifted by +4.9" in err  # its GPS stamps run ahead of the IMU's
-    assert rc == 2 and not f.exists()
+    assert rc == 0, err
+    assert "hard-iron offset removed before the heading fit" in err and "covered 76°" in err
+    assert "hard-iron offset removed first" in out
+    cal = load_calibration(f)
+    assert cal.n_terms == 5 and cal.hard_iron_offset is not None
+    assert json.loads(f.read_text())["fit"]["hard_iron_first"]["planar"]
+    rc, out, err = _run(capsys, "run", path, "--method", "ekf", "--mag-cal", f,
+                        "--out", tmp_path / "est.csv")
+    assert rc == 0 and "removed before the harmonic heading correction" in err, err
+    # the paper's fit on the raw heading alone is refused, with the reason
+    g = tmp_path / "raw.json"
+    rc, out, err = _run(capsys, "calibrate", path, "--method", "harmonic",
+                        "--hard-iron-first", "no", "--out", g)
+    assert rc == 2 and not g.exists()
     assert "measured heading does not go round" in err and "--method ellipsoid" in err
+    rc, out, err = _run(capsys, "calibrate", path, "--method", "ellipsoid", "--hard-iron-first",
+                        "yes", "--out", g)
+    assert rc == 2 and "--hard-iron-first" in err and not g.exists()
     rc, out, err = _run(capsys, "calibrate", path, "--method", "ellipsoid", "--mode", "planar",
-                        "--out", f)
-    assert rc == 0 and load_calibration(f).quality.planar
+                        "--out", g)
+    assert rc == 0 and load_calibration(g).quality.planar

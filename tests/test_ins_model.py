@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from mponav import earth
-from mponav.ins.strapdown import nav_rates
 from mponav.models import ins as m
+from mponav.models.strapdown import nav_rates
 from mponav.rotation import C_nb_from_q_wxyz, q_from_rotvec
 
 STEPS = np.array([1.0] * 3 + [1e-2] * 3 + [1e-5] * 3 + [1e-6] * 3 + [1e-4] * 3)

@@ -127,7 +127,7 @@ def test_broad_trial(path):
 
 def _synthetic_broad_fields(rng, n=600, fs=285.714):
     """Fields of a BROAD trial from a known motion: acc/mag consistent with opt_quat exactly."""
-    from mponav.io._util import Q_NED_FROM_ENU
+    from mponav.rotation import Q_NED_FROM_ENU
 
     t = np.arange(n) / fs
     e = np.column_stack([0.3 * np.sin(t), 0.2 * np.cos(2 * t), 1.0 + 0.5 * t])  # body FRD → NED

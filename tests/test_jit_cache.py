@@ -76,7 +76,7 @@ def test_no_module_that_compiled_code_can_see_imports_an_uncompiled_part():
     root = Path(jc.PACKAGE_DIR)
     keyed = set(jc.source_files())
     kernels = [f for f in keyed if "njit" in (root / f).read_text(encoding="utf-8")]
-    assert "estimators/ahrs_core.py" in kernels and "ins/strapdown.py" in kernels
+    assert "estimators/ahrs_core.py" in kernels and "models/strapdown.py" in kernels
     seen, todo = set(), list(kernels)
     while todo:
         f = todo.pop()

@@ -144,6 +144,80 @@ def test_harmonic_corrects_simulated_hard_and_soft_iron_swing():
     assert cal.rms_residual == pytest.approx(corrected, rel=1e-9)
 
 
+def _stalled_swing(n=720, seed=5):
+    """A level swing whose horizontal hard iron (32 µT) exceeds the horizontal field (20 µT):
+    (raw readings (n, 3), true headings)."""
+    rng = np.random.default_rng(seed)
+    psi_true = rng.uniform(-np.pi, np.pi, n)
+    h_true = 20.0 * np.column_stack([np.cos(psi_true), -np.sin(psi_true)])
+    S = np.array([[1.06, 0.04], [0.04, 0.95]])
+    h_meas = h_true @ S.T + np.array([30.0, -11.0]) + rng.normal(0, 0.05, (n, 2))
+    return np.column_stack([h_meas, np.full(n, 40.0)]), psi_true
+
+
+def test_harmonic_after_a_hard_iron_step_when_the_measured_heading_stalls():
+    import dataclasses
+
+    from mponav.calibration import measured_heading_stalls
+
+    mag_b, psi_true = _stalled_swing()
+    psi_meas = magnetic_heading(mag_b)
+    # the raw heading swings over an arc about the offset's direction, never round
+    assert np.degrees(heading_coverage(psi_meas)) < 120 and measured_heading_stalls(psi_meas, psi_true)
+    raw_fit = HarmonicCalibration.fit(psi_meas, psi_true, terms="auto")
+    assert raw_fit.n_terms == 3 and np.degrees(raw_fit.rms_residual) > 20  # no function of it
+    hi = fit_hard_iron(mag_b, mode="planar", up_b=[0.0, 0.0, -1.0])
+    np.testing.assert_allclose(hi.offset[:2], [30.0, -11.0], atol=1.5)  # soft iron shifts it
+    psi_c = magnetic_heading(hi.apply(mag_b))
+    assert not measured_heading_stalls(psi_c, psi_true)
+    cal = dataclasses.replace(HarmonicCalibration.fit(psi_c, psi_true), hard_iron_offset=hi.offset)
+    np.testing.assert_array_equal(cal.centre(mag_b), hi.apply(mag_b))
+    err = np.abs(wrap_pi(cal.apply(magnetic_heading(cal.centre(mag_b))) - psi_true))
+    assert np.degrees(np.mean(np.abs(wrap_pi(psi_meas - psi_true)))) > 30
+    assert np.degrees(err.mean()) < 0.3, np.degrees(err.mean())
+    # a swing that goes round is left to the paper's fit on the raw heading
+    ok_mag, ok_true = _stalled_swing()
+    ok_mag[:, :2] -= [24.0, -8.0]  # hard iron now (6, -3) µT, below the 20 µT field
+    assert not measured_heading_stalls(magnetic_heading(ok_mag), ok_true)
+    with pytest.raises(ValueError, match="hard_iron_offset"):
+        HarmonicCalibration(0, 0, 0, 0, 0, hard_iron_offset=(1.0, np.nan, 0.0))
+
+
+def test_harmonic_with_a_hard_iron_step_on_a_log_and_in_a_file(tmp_path):
+    import dataclasses
+
+    from mponav.calibration.apply import apply_harmonic_to_log
+    from mponav.log import ImuStream, MagStream, SensorLog
+
+    mag_b, psi_true = _stalled_swing(n=400)
+    psi_c = magnetic_heading(fit_hard_iron(mag_b, mode="planar", up_b=[0, 0, -1.0]).apply(mag_b))
+    cal = dataclasses.replace(HarmonicCalibration.fit(psi_c, psi_true),
+                              hard_iron_offset=fit_hard_iron(mag_b, mode="planar",
+                                                             up_b=[0, 0, -1.0]).offset)
+    path = tmp_path / "hi_harmonic.json"
+    save_calibration(path, cal, mag_unit="uT")
+    back = load_calibration(path)
+    assert back.hard_iron_offset == cal.hard_iron_offset
+    np.testing.assert_array_equal(back.coefficients, cal.coefficients)
+    with pytest.raises(CalibrationFileError, match="units.mag"):  # the offset has a unit
+        load_calibration(path, mag_unit="G")
+    doc = json.loads(path.read_text())
+    doc["coefficients"]["hard_iron_offset"] = [1.0, 2.0]
+    _write(path, doc)
+    with pytest.raises(CalibrationFileError, match="hard_iron_offset"):
+        load_calibration(path)
+    # on a log: the readings are centred, then rotated by eq. 15's correction (level, still)
+    t = np.arange(400) * 0.02
+    imu = ImuStream(t, np.zeros((400, 3)), np.tile([0.0, 0.0, -9.80665], (400, 1)))
+    log = SensorLog(imu, mag=MagStream(t, mag_b))
+    out, notes = apply_harmonic_to_log(log, cal)
+    assert any("hard-iron offset" in n for n in notes)
+    psi_out = magnetic_heading(out.mag.mag_b)
+    expected = cal.apply(magnetic_heading(cal.centre(mag_b)))
+    np.testing.assert_allclose(wrap_pi(psi_out - expected), 0.0, atol=1e-6)
+    np.testing.assert_array_equal(log.mag.mag_b, mag_b)  # the log itself unchanged
+
+
 # ------------------------------------------------------------------- GPS reference pairs
 
 
@@ -875,12 +949,19 @@ def _neu_log():
 
 
 @pytest.mark.realdata
-def test_neu_car_circles_harmonic_and_planar_ellipsoid_on_a_held_out_lap():
-    """Fit on the drive up to the last full lap, test on that lap (heading error against
-    GPS course, declination from the model).  Measured (min speed 3 m/s, GPS shifted +4.9 s
-    onto the IMU clock): raw 70.1°; harmonic (3-term fallback: the raw heading covers only
-    ~75°, the hard iron exceeds the horizontal field) 32.0° with a fit residual of 37°;
-    planar ellipsoid 11.0°."""
+@pytest.mark.parametrize("held_out", ["last lap", "first lap"])
+def test_neu_car_circles_harmonic_and_planar_ellipsoid_on_a_held_out_lap(held_out):
+    """Fit on the rest of the drive, test on one full lap (the last or the first 360° of
+    turning): heading error against GPS course, declination from the model.  Measured (min
+    speed 3 m/s, GPS shifted +4.9 s onto the IMU clock), last lap / first lap: raw 70.1° /
+    61.3°; the paper's harmonic on the raw heading (3-term fallback: the raw heading covers
+    only ~75°, the hard iron exceeds the horizontal field) 32.0° / 39.0°; harmonic on the
+    headings with a planar hard-iron offset removed first (fitted to the fit part's
+    readings, no reference; what ``mponav calibrate --method harmonic`` does here) 11.2° /
+    17.3°; planar ellipsoid 11.0° / 7.9°."""
+    import dataclasses
+
+    from mponav.calibration import measured_heading_stalls
     from mponav.calibration.apply import gps_course_pairs, gyro_heading, tilt_from_imu
     from mponav.estimators.common import resolve_declination
 
@@ -893,23 +974,37 @@ def test_neu_car_circles_harmonic_and_planar_ellipsoid_on_a_held_out_lap():
     t, pm, pr = p.t, p.psi_meas, wrap_pi(p.psi_ref - decl)
     th, g = gyro_heading(log, tilt_from_imu(log, log.imu.t))
     g_pairs = np.interp(t, th, g)
-    test = np.abs(g_pairs - g_pairs[-1]) < 2 * np.pi  # the last full lap
+    end = g_pairs[-1] if held_out == "last lap" else g_pairs[0]
+    test = np.abs(g_pairs - end) < 2 * np.pi
     fit = ~test
-    assert np.degrees(heading_coverage(pr[test])) > 350 and np.count_nonzero(fit) > 500
-    raw = np.mean(np.abs(wrap_pi(pm[test] - pr[test])))
+    # the first lap starts below 3 m/s: its pairs cover 305° of the circle, the last 359°
+    assert np.degrees(heading_coverage(pr[test])) > 300 and np.count_nonzero(fit) > 500
+    k = np.searchsorted(log.mag.t, t)
+    assert np.array_equal(log.mag.t[k], t)  # one pair per magnetometer sample
+    roll, pitch = res.tilt.roll[k], res.tilt.pitch[k]
+
+    def mae(psi):
+        return float(np.degrees(np.mean(np.abs(wrap_pi(psi[test] - pr[test])))))
+
+    raw = mae(pm)
     harmonic = HarmonicCalibration.fit(pm[fit], pr[fit], terms="auto")
     assert harmonic.n_terms == 3  # measured headings do not go round: no 2ψ terms
+    assert measured_heading_stalls(pm[fit], pr[fit])
     assert np.degrees(harmonic.coverage_rad) < 90 and np.degrees(harmonic.rms_residual) > 10
-    h_err = np.mean(np.abs(wrap_pi(harmonic.apply(pm[test]) - pr[test])))
     up = up_from_accelerometer(log.imu.acc_b, log.imu.gyr_b)
-    ell = fit_ellipsoid(log.mag.mag_b[np.isin(log.mag.t, t[fit])], mode="planar", up_b=up)
-    psi_e = magnetic_heading(ell.apply(log.mag.mag_b), res.tilt.roll, res.tilt.pitch)
-    e_err = np.mean(np.abs(wrap_pi(psi_e[np.isin(log.mag.t, t[test])] - pr[test])))
-    figures = {k: round(float(np.degrees(v)), 1) for k, v in
-               (("raw", raw), ("harmonic", h_err), ("ellipsoid", e_err))}
+    hi = fit_hard_iron(log.mag.mag_b[k[fit]], mode="planar", up_b=up)
+    psi_c = magnetic_heading(hi.apply(log.mag.mag_b[k]), roll, pitch)
+    hi_harmonic = dataclasses.replace(HarmonicCalibration.fit(psi_c[fit], pr[fit], terms="auto"),
+                                      hard_iron_offset=hi.offset)
+    assert hi_harmonic.n_terms == 5
+    ell = fit_ellipsoid(log.mag.mag_b[k[fit]], mode="planar", up_b=up)
+    figures = {"raw": raw, "harmonic on raw": mae(harmonic.apply(pm)),
+               "hard iron + harmonic": mae(hi_harmonic.apply(psi_c)),
+               "ellipsoid": mae(magnetic_heading(ell.apply(log.mag.mag_b[k]), roll, pitch))}
     assert figures["raw"] > 40, figures
-    assert e_err * 2 <= raw, figures
-    assert h_err * 2 <= raw, figures
+    assert figures["ellipsoid"] * 2 <= raw, figures
+    assert figures["hard iron + harmonic"] * 2 <= raw, figures
+    assert figures["harmonic on raw"] * 1.4 <= raw, figures  # helps, but not 2× on both laps
 
 
 @pytest.mark.parametrize("causal", [False, True])

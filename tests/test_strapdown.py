@@ -9,8 +9,13 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from mponav import earth
-from mponav.ins import make_nav, strapdown_reference, strapdown_run
-from mponav.ins.strapdown import gravity_nb, radii_nb
+from mponav.models.strapdown import (
+    gravity_nb,
+    make_nav,
+    radii_nb,
+    strapdown_reference,
+    strapdown_run,
+)
 from mponav.rotation import q_conjugate, q_multiply, rotvec_from_q
 from mponav.sim import simulate
 

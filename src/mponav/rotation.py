@@ -14,6 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = [
+    "Q_NED_FROM_ENU",
+    "Q_NED_FROM_NWU",
     "C_nb_from_euler",
     "C_nb_from_q_wxyz",
     "euler_from_C_nb",
@@ -32,6 +34,10 @@ __all__ = [
 
 #: |cos(pitch)| below which the Euler extraction treats the attitude as gimbal-locked.
 GIMBAL_LOCK_COS = 1e-9
+#: NED ← ENU: x_NED = y_ENU, y_NED = x_ENU, z_NED = −z_ENU (180° about the (1, 1, 0)/√2 axis).
+Q_NED_FROM_ENU = np.array([0.0, np.sqrt(0.5), np.sqrt(0.5), 0.0])
+#: NED ← NWU: x_NED = x_NWU, y_NED = −y_NWU, z_NED = −z_NWU (180° about x).
+Q_NED_FROM_NWU = np.array([0.0, 1.0, 0.0, 0.0])
 
 
 def wrap_pi(angle):

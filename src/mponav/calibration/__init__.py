@@ -40,6 +40,7 @@ from mponav.calibration.harmonic import (
     course_from_v_n,
     harmonic_regressor,
     heading_coverage,
+    measured_heading_stalls,
     reference_pairs_from_gps,
 )
 from mponav.calibration.heading import (
@@ -81,6 +82,7 @@ __all__ = [
     "magnetic_field",
     "magnetic_heading",
     "magnetic_heading_2pi",
+    "measured_heading_stalls",
     "reference_pairs_from_gps",
     "remove_declination",
     "save_calibration",

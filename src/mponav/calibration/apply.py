@@ -702,13 +702,19 @@ def apply_harmonic_to_log(log, cal: HarmonicCalibration, *, tilt: TiltEstimate |
         raise TypeError(f"cal must be a HarmonicCalibration, got {type(cal).__name__}")
     if log.mag is None or not len(log.mag):
         return log, ["harmonic calibration has no effect: the log has no magnetometer"]
+    notes = []
+    if cal.hard_iron_offset is not None:  # centred first: eq. 8 was fitted to those headings
+        log = _with_mag(log, cal.centre(log.mag.mag_b))
+        offset = ", ".join(f"{v:.3g}" for v in cal.hard_iron_offset)
+        notes.append(f"hard-iron offset [{offset}] {log.mag.unit} removed before the harmonic "
+                     "heading correction")
     psi, tilt = measured_headings(log, tilt, **tilt_options)
     delta = np.asarray(cal.correction(psi), dtype=float)
     delta = np.where(np.isfinite(delta), delta, 0.0)  # undefined heading: reading unchanged
     out = _with_mag(log, harmonic_rotate(log.mag.mag_b, tilt.roll, tilt.pitch, delta))
     largest = math.degrees(float(np.max(np.abs(delta))))
-    note = f"harmonic heading calibration applied to the magnetometer vectors (|δψ| up to {largest:.1f}°)"
-    notes = [note]
+    notes.insert(0, f"harmonic heading calibration applied to the magnetometer vectors "
+                 f"(|δψ| up to {largest:.1f}°)")
     return out, notes + list(tilt.notes)
 
 

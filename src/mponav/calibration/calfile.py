@@ -10,7 +10,8 @@ Layout (version 1)::
      "quality": {...},                 # the fit's quality figures
      "created_by": "mponav <version>"}
 
-coefficients: harmonic ``{"A", "B", "C", "D", "E"}`` (rad; its quality block holds
+coefficients: harmonic ``{"A", "B", "C", "D", "E"}`` (rad), and ``"hard_iron_offset": [3]``
+(in ``units.mag``) when the readings are centred before their heading is taken (its quality block holds
 ``n_terms``, 5 or 3 for the fallback fit of A, B, C with D = E = 0, and the fit's ``notes``;
 files without them are 5-term fits); ellipsoid ``{"offset": [3],
 "W": [[3]x3], "field_strength", "plane_normal": [3] | null}``; hard-iron ``{"offset": [3],
@@ -79,6 +80,8 @@ def save_calibration(
     method = _method_of(cal)
     if method == "harmonic":
         coefficients = {k: float(getattr(cal, k)) for k in "ABCDE"}
+        if cal.hard_iron_offset is not None:
+            coefficients["hard_iron_offset"] = list(cal.hard_iron_offset)
         quality = {k: _finite_or_none(getattr(cal, k)) for k in _HARMONIC_QUALITY}
         quality["n_samples"] = int(cal.n_samples)
         quality["n_terms"] = int(cal.n_terms)
@@ -174,11 +177,12 @@ def load_calibration(path, *, mag_unit: str = "uT") -> Calibration:
     if angles != "rad":
         raise CalibrationFileError(path, f"units.angles is {angles!r}, expected 'rad'")
     file_mag_unit = _get(units, "mag", path, "units.")
-    if method != "harmonic" and file_mag_unit != mag_unit:
+    coef = _get(doc, "coefficients", path, "", dict)
+    in_mag_unit = method != "harmonic" or coef.get("hard_iron_offset") is not None
+    if in_mag_unit and file_mag_unit != mag_unit:
         raise CalibrationFileError(
             path, f"units.mag is {file_mag_unit!r} but the data are in {mag_unit!r}"
         )
-    coef = _get(doc, "coefficients", path, "", dict)
     span = _get(doc, "data_span", path, "", dict)
     for k in ("t_start", "t_end", "samples"):
         _get(span, k, path, "data_span.")
@@ -200,6 +204,9 @@ def load_calibration(path, *, mag_unit: str = "uT") -> Calibration:
         if n_terms == 3 and (x[3] != 0.0 or x[4] != 0.0):
             raise CalibrationFileError(
                 path, "a 3-term harmonic calibration (quality.n_terms = 3) must have D = E = 0")
+        offset = coef.get("hard_iron_offset")
+        if offset is not None:
+            offset = _vector(offset, (3,), path, "coefficients.hard_iron_offset")
         notes = quality.get("notes", [])
         if not isinstance(notes, list) or not all(isinstance(n, str) for n in notes):
             raise CalibrationFileError(path, "quality.notes must be a list of strings")
@@ -211,6 +218,7 @@ def load_calibration(path, *, mag_unit: str = "uT") -> Calibration:
             condition=q["condition"],
             n_terms=int(n_terms),
             notes=tuple(notes),
+            hard_iron_offset=offset,
         )
     offset = _vector(_get(coef, "offset", path, "coefficients."), (3,), path, "coefficients.offset")
     normal = _get(coef, "plane_normal", path, "coefficients.")

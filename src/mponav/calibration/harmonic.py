@@ -30,6 +30,15 @@ gives 47, 90° gives 20; one heading ± 0.1 rad gives about 300).  Outside the h
 a 3-term fit is an extrapolation: the note says which arc was covered.  With neither
 determined the fit is refused.
 
+Hard iron larger than the horizontal field: the measured heading then does not go round
+with the vehicle (it swings over an arc about the offset's direction), so no function of
+it, eq. 8 included, gives the true heading.  :func:`measured_heading_stalls` detects it
+(reference headings covering at least twice the measured arc, the measured one under
+180°); the fit can then be made on headings from readings with a planar hard-iron offset
+removed first (fitted to the readings alone, no reference), which the calibration carries
+as ``hard_iron_offset`` and applies before eq. 15 (``mponav calibrate --method harmonic``
+does this by default when it detects the case, and says so).
+
 The reference heading can be known swing headings, or the GPS course over ground while the
 vehicle moves fast enough (:func:`reference_pairs_from_gps`).  Course equals heading only
 without sideslip and while driving forward.  Between two 1 Hz fixes the course is
@@ -75,6 +84,7 @@ __all__ = [
     "course_from_v_n",
     "harmonic_regressor",
     "heading_coverage",
+    "measured_heading_stalls",
     "reference_pairs_from_gps",
 ]
 
@@ -124,6 +134,14 @@ def heading_coverage(psi) -> float:
         return 0.0
     gaps = np.diff(np.concatenate([p, [p[0] + 2 * np.pi]]))
     return float(2 * np.pi - gaps.max())
+
+
+def measured_heading_stalls(psi_meas, psi_ref) -> bool:
+    """True when the reference headings cover at least twice the arc of the measured ones
+    and the measured ones cover less than 180°: the measured heading does not go round
+    with the vehicle (hard iron larger than the horizontal field), module docstring."""
+    cov_m, cov_r = heading_coverage(psi_meas), heading_coverage(psi_ref)
+    return bool(cov_m < np.pi and cov_r >= 2 * cov_m)
 
 
 def _as_1d(name: str, x) -> np.ndarray:
@@ -179,6 +197,8 @@ class HarmonicCalibration:
     used, ``coverage_rad`` the heading coverage, ``condition`` the regressor's condition
     number (NaN for coefficients given by hand).  ``n_terms`` is 5, or 3 for the fallback
     fit of A, B, C only (D = E = 0, module docstring); ``notes`` says why.
+    ``hard_iron_offset``: None, or the (3,) offset (in the magnetometer's unit) removed
+    from the readings before their heading ψ̂ is taken (module docstring).
     """
 
     A: float
@@ -192,6 +212,7 @@ class HarmonicCalibration:
     condition: float = float("nan")
     n_terms: int = 5
     notes: tuple = ()
+    hard_iron_offset: tuple | None = None
 
     def __post_init__(self):
         if self.n_terms not in (3, 5):
@@ -199,6 +220,17 @@ class HarmonicCalibration:
         if self.n_terms == 3 and (self.D != 0.0 or self.E != 0.0):
             raise ValueError("a 3-term harmonic calibration has D = E = 0")
         object.__setattr__(self, "notes", tuple(self.notes))
+        if self.hard_iron_offset is not None:
+            b = np.asarray(self.hard_iron_offset, dtype=float).reshape(-1)
+            if b.size != 3 or not np.all(np.isfinite(b)):
+                raise ValueError(f"hard_iron_offset must be 3 finite numbers, got {b}")
+            object.__setattr__(self, "hard_iron_offset", tuple(map(float, b)))
+
+    def centre(self, mag_b) -> np.ndarray:
+        """The readings whose heading eq. 8 takes: ``mag_b − hard_iron_offset`` (or
+        ``mag_b`` itself without an offset), shape (..., 3)."""
+        m = np.asarray(mag_b, dtype=float)
+        return m if self.hard_iron_offset is None else m - np.asarray(self.hard_iron_offset)
 
     @property
     def coefficients(self) -> np.ndarray:

@@ -5,7 +5,7 @@
     mponav calibrate LOG --method {harmonic,ellipsoid,hard-iron} --out CAL.json
                          [--reference {gps-course,reference,known-headings}] [--headings FILE]
                          [--min-speed 3] [--gps-time-offset {auto,SECONDS}]
-                         [--mode {auto,planar,full}]
+                         [--mode {auto,planar,full}] [--hard-iron-first {auto,yes,no}]
 
 ``ellipsoid``/``hard-iron`` fit the raw readings (attitude-independent, planar data handled
 as :func:`mponav.calibration.fit_ellipsoid` documents, in the plane perpendicular to the
@@ -28,6 +28,15 @@ given.  When the headings do not determine the 2ψ terms (coverage or conditioni
 determine A, B, C, the 3-term fit is written (D = E = 0, ``quality.n_terms = 3``) with a
 note; when even those are not determined the log is refused.
 
+``--hard-iron-first`` (harmonic; default ``auto``): when the measured heading does not go
+round with the vehicle (the reference headings cover at least twice its arc and it covers
+less than 180°: hard iron larger than the horizontal field, where no function of the
+measured heading corrects it), a hard-iron offset is fitted to the log's readings (no
+reference; on the readings of the heading pairs, planar unless ``--mode full``) and removed first, and eq. 8 is fitted to the
+centred headings; the file carries the offset (``coefficients.hard_iron_offset``) and
+``run --mag-cal`` applies both.  ``yes`` always does this, ``no`` never (the paper's fit
+on the raw heading alone).
+
 The fit quality goes to stdout; a fit the data do not support is refused with the reason
 (exit status 2) and no file is written: the library's guards (too few samples, heading or
 orientation coverage, conditioning, zero field, implausible ellipsoid), and here a harmonic
@@ -38,6 +47,7 @@ block beside the calibration (log, reference, declination used and where it came
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -94,7 +104,12 @@ def add_arguments(p) -> None:
                    help="harmonic with gps-course: seconds added to the GPS times to put them "
                         "on the IMU clock, or 'auto' (default: estimated from the turns)")
     p.add_argument("--mode", choices=("auto", "planar", "full"), default="auto",
-                   help="ellipsoid/hard-iron: planar data handling (default auto)")
+                   help="ellipsoid/hard-iron (and harmonic's hard-iron step): planar data "
+                        "handling (default auto)")
+    p.add_argument("--hard-iron-first", choices=("auto", "yes", "no"), default=None,
+                   help="harmonic: remove a hard-iron offset fitted to the readings before "
+                        "the heading fit; auto (default) when the measured heading does not "
+                        "go round with the vehicle")
     p.add_argument("--out", "-o", required=True, metavar="CAL.json", help="calibration file to write")
     _add_format(p)
 
@@ -130,10 +145,16 @@ def read_headings(path) -> tuple[np.ndarray, np.ndarray, bool]:
 
 
 def _fit_harmonic(args, log, ui):
-    from mponav.calibration import CalibrationError, HarmonicCalibration, heading_coverage
+    from mponav.calibration import (
+        CalibrationError,
+        HarmonicCalibration,
+        fit_hard_iron,
+        heading_coverage,
+        measured_heading_stalls,
+    )
     from mponav.calibration.apply import gps_course_pairs, harmonic_pairs_from_log
     from mponav.errors import ConfigError
-    from mponav.estimators.common import resolve_declination
+    from mponav.estimators.common import calibrated_log, resolve_declination
     from mponav.rotation import wrap_pi
 
     reference = args.reference or "gps-course"
@@ -148,34 +169,54 @@ def _fit_harmonic(args, log, ui):
     decl, why = resolve_declination(log)
     if not (reference == "known-headings" and magnetic):
         ui.note(why)
-    pair_notes: list = []
-    offset = 0.0
     if reference == "gps-course":
-        res = gps_course_pairs(log, min_speed=args.min_speed,
-                               gps_time_offset_s="auto" if args.gps_time_offset is None
-                               else args.gps_time_offset)
-        t, pm, pr, tilt = (res.pairs.t, res.pairs.psi_meas, wrap_pi(res.pairs.psi_ref - decl),
-                           res.tilt)
-        pair_notes, offset = res.notes, res.gps_time_offset_s
-    else:
-        if args.gps_time_offset is not None:
-            raise ConfigError("--gps-time-offset is only used with --reference gps-course")
-        t, pm, pr, tilt = harmonic_pairs_from_log(
-            log, reference, declination_rad=decl, headings=headings, headings_magnetic=magnetic,
-            min_speed=args.min_speed)
+        offset_arg = "auto" if args.gps_time_offset is None else args.gps_time_offset
+    elif args.gps_time_offset is not None:
+        raise ConfigError("--gps-time-offset is only used with --reference gps-course")
+
+    def pairs_of(lg):
+        """(t, ψ measured, ψ reference without the declination, tilt, notes, GPS offset)."""
+        if reference == "gps-course":
+            res = gps_course_pairs(lg, min_speed=args.min_speed, gps_time_offset_s=offset_arg)
+            return (res.pairs.t, res.pairs.psi_meas, wrap_pi(res.pairs.psi_ref - decl),
+                    res.tilt, res.notes, res.gps_time_offset_s)
+        return (*harmonic_pairs_from_log(lg, reference, declination_rad=decl, headings=headings,
+                                         headings_magnetic=magnetic, min_speed=args.min_speed),
+                [], 0.0)
+
+    t, pm, pr, tilt, pair_notes, offset = pairs_of(log)
+    first = args.hard_iron_first or "auto"
+    hard_iron, hi_note = None, ""
+    if first == "yes" or (first == "auto" and measured_heading_stalls(pm, pr)):
+        # on the readings the heading fit pairs (the vehicle moving), not the whole log, and
+        # planar unless --mode full: the heading is a horizontal-plane model, and a level
+        # drive leaves a full fit's vertical offset undetermined (NEU car: 35 µT)
+        hard_iron = fit_hard_iron(log.mag.mag_b[np.isin(log.mag.t, t)],
+                                  mode="planar" if args.mode == "auto" else args.mode,
+                                  up_b=_up_b(log)[0])
+        cov_raw, cov_ref = (math.degrees(heading_coverage(x)) for x in (pm, pr))
+        t, pm, pr, tilt, pair_notes, offset = pairs_of(calibrated_log(log, hard_iron))
+        hi_note = ("hard-iron offset removed before the heading fit"
+                   + (" (--hard-iron-first yes)" if first == "yes" else
+                      f": the measured heading covered {cov_raw:.0f}° while the reference "
+                      f"covered {cov_ref:.0f}° (hard iron larger than the horizontal field)")
+                   + f"; centred headings cover {math.degrees(heading_coverage(pm)):.0f}°")
+        ui.note(hi_note)
     for n in (*tilt.notes, *pair_notes):
         ui.note(n)
     cal = HarmonicCalibration.fit(pm, pr, terms="auto")
+    if hard_iron is not None:
+        cal = dataclasses.replace(cal, hard_iron_offset=hard_iron.offset,
+                                  notes=(*cal.notes, hi_note))
     if math.degrees(cal.rms_residual) > MAX_HARMONIC_RESIDUAL_DEG:
         why_not = ("the heading error is not a function of the heading here (magnetic "
                    "disturbance, wrong reference, or large tilts)")
-        cov_ref = heading_coverage(pr)
-        if cov_ref >= 2 * cal.coverage_rad and cal.coverage_rad < math.pi:
-            why_not = (f"the reference headings cover {math.degrees(cov_ref):.0f}° but the "
-                       f"measured ones only {math.degrees(cal.coverage_rad):.0f}°: the measured "
-                       "heading does not go round with the vehicle (hard iron larger than the "
-                       "horizontal field?), so no function of it corrects it (try --method "
-                       "ellipsoid)")
+        if hard_iron is None and measured_heading_stalls(pm, pr):
+            why_not = (f"the reference headings cover {math.degrees(heading_coverage(pr)):.0f}° "
+                       f"but the measured ones only {math.degrees(cal.coverage_rad):.0f}°: the "
+                       "measured heading does not go round with the vehicle (hard iron larger "
+                       "than the horizontal field?), so no function of it corrects it (leave "
+                       "out --hard-iron-first no, or try --method ellipsoid)")
         raise CalibrationError(
             f"the harmonic fit leaves a residual RMS of {math.degrees(cal.rms_residual):.1f}° "
             f"(more than {MAX_HARMONIC_RESIDUAL_DEG:g}°): {why_not}")
@@ -191,6 +232,10 @@ def _fit_harmonic(args, log, ui):
     if reference == "known-headings":
         fit_info["headings_file"] = str(args.headings)
         fit_info["headings"] = "magnetic" if magnetic else "true"
+    if hard_iron is not None:
+        fit_info["hard_iron_first"] = {"offset": hard_iron.offset.tolist(),
+                                       "radius": float(hard_iron.radius),
+                                       "planar": bool(hard_iron.quality.planar)}
     if pair_notes or cal.notes:
         fit_info["notes"] = [*pair_notes, *cal.notes]
     names = "ABCDE"[:cal.n_terms]
@@ -205,29 +250,40 @@ def _fit_harmonic(args, log, ui):
          f"{math.degrees(cal.coverage_rad):.1f}°, regressor condition {cal.condition:.2f}"),
         f"  largest correction {largest:.2f}°",
     ]
-    lines += [f"  note: {n}" for n in cal.notes]
+    if hard_iron is not None:
+        lines.insert(1, "  hard-iron offset removed first: [" + ", ".join(
+            f"{v:.3f}" for v in hard_iron.offset) + f"] {log.mag.unit}")
+    lines += [f"  note: {n}" for n in cal.notes if n != hi_note]
     return cal, span, fit_info, lines
+
+
+def _up_b(log):
+    """``(up_b or None, note or None)``: the low-dynamics accelerometer up direction that a
+    planar vector fit is made perpendicular to."""
+    from mponav.calibration import CalibrationError
+    from mponav.calibration.ellipsoid import up_from_accelerometer
+
+    if log.imu is None or not len(log.imu):
+        return None, "no accelerometer: a planar fit uses the samples' own plane"
+    try:
+        return up_from_accelerometer(log.imu.acc_b, log.imu.gyr_b), None
+    except CalibrationError as exc:
+        return None, f"{exc}: a planar fit uses the samples' own plane"
 
 
 
 def _fit_vector(args, log):
-    from mponav.calibration import CalibrationError, fit_ellipsoid, fit_hard_iron
-    from mponav.calibration.ellipsoid import up_from_accelerometer
+    from mponav.calibration import fit_ellipsoid, fit_hard_iron
     from mponav.errors import ConfigError
 
-    if args.reference is not None or args.headings is not None or args.gps_time_offset is not None:
-        raise ConfigError(f"--reference/--headings/--gps-time-offset apply to --method harmonic, "
-                          f"not {args.method}")
+    if any(x is not None for x in (args.reference, args.headings, args.gps_time_offset,
+                                   args.hard_iron_first)):
+        raise ConfigError(f"--reference/--headings/--gps-time-offset/--hard-iron-first apply "
+                          f"to --method harmonic, not {args.method}")
     fit = fit_ellipsoid if args.method == "ellipsoid" else fit_hard_iron
     # Planar data: fit in the plane perpendicular to gravity, not the samples' own plane
     # (soft-iron cross terms tilt that one and leak the vertical field into x/y).
-    up, up_note = None, "no accelerometer: a planar fit uses the samples' own plane"
-    if log.imu is not None and len(log.imu):
-        try:
-            up = up_from_accelerometer(log.imu.acc_b, log.imu.gyr_b)
-            up_note = None
-        except CalibrationError as exc:
-            up_note = f"{exc}: a planar fit uses the samples' own plane"
+    up, up_note = _up_b(log)
     cal = fit(log.mag.mag_b, mode=args.mode, up_b=up)
     q = cal.quality
     unit = log.mag.unit

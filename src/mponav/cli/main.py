@@ -694,6 +694,13 @@ def _cmd_run(args, ui: Ui) -> int:
     estimators = _make_estimators([args.method], sel.params)
     notes = _print_log_notes(log, ui)
     est = _run_one(args.method, estimators[args.method], log, ui, mag_cal, notes)
+    import numpy as np
+
+    if not np.isfinite(est.q_wxyz).any():  # rows of NaN are no result
+        why = next((str(n) for n in est.info.get("notes", []) if "never aligned" in str(n)),
+                   "every estimate is NaN")
+        raise MissingStreamError(f"{args.log}: {args.method} gave no estimate ({why}); "
+                                 "nothing written")
     if fmt == "csv":
         path, out_notes = _write_estimate_csv(est, args.out, log=log,
                                               estimator=estimators[args.method], extras=args.extra)

@@ -5,7 +5,7 @@ magnetometer innovations, and the screening of bad GPS input.  The two filters d
 in how an innovation becomes a correction: a Kalman gain from a propagated covariance
 (:mod:`mponav.estimators.ins_ekf`) or an observer gain from :func:`mponav.mpo.observer_gain`
 (:mod:`mponav.estimators.ins_mpo`).  The model is :mod:`mponav.models.ins`; the
-mechanisation :mod:`mponav.ins.strapdown`.
+mechanisation :mod:`mponav.models.strapdown`.
 
 Order of operations at IMU sample k (time t_k)
     1. strapdown from t_{k−1} to t_k with the previous IMU sample (it applies over
@@ -80,16 +80,17 @@ from mponav.estimators.course_check import (
     cv_note,
     cv_reset,
 )
-from mponav.ins.strapdown import radii_nb, strapdown_step
 from mponav.models.ahrs import (
     course_innovation,
     dcm_from_quat,
     level_attitude,
+    magnetic_yaw,
     quat_from_euler,
     rotate_yaw,
     wrap,
 )
 from mponav.models.ins import course_heading_innovation, heading_innovation, ned_difference
+from mponav.models.strapdown import radii_nb, strapdown_step
 
 # ---- state slots -------------------------------------------------------------------------
 S_NAV = 0  # 10: lat, lon, alt, v_n, q_wxyz
@@ -464,17 +465,12 @@ def align_init(s, p, t):
             c = math.atan2(fix[5], fix[4])
             if not course_yaw and has_mag:
                 r0, p0 = level_attitude(f)
-                m0 = dcm_from_quat(quat_from_euler(r0, p0, 0.0)) @ s[S_MAG0 : S_MAG0 + 3]
-                c = wrap(p[P_DECL] - math.atan2(m0[1], m0[0]))
+                c = magnetic_yaw(r0, p0, s[S_MAG0 : S_MAG0 + 3], p[P_DECL])
             f = f.copy()
             f[0] -= math.cos(c) * an + math.sin(c) * ae
             f[1] -= -math.sin(c) * an + math.cos(c) * ae
     roll, pitch = level_attitude(f)
-    yaw = 0.0
-    if has_mag:
-        q0 = quat_from_euler(roll, pitch, 0.0)
-        m_n = dcm_from_quat(q0) @ s[S_MAG0 : S_MAG0 + 3]
-        yaw = wrap(p[P_DECL] - math.atan2(m_n[1], m_n[0]))
+    yaw = magnetic_yaw(roll, pitch, s[S_MAG0 : S_MAG0 + 3], p[P_DECL]) if has_mag else 0.0
     sig_yaw = p[P_P0_YAW] if has_mag else math.pi
     if course_yaw:
         # already moving (no still start): the GPS course beats a magnetometer heading

@@ -93,9 +93,9 @@ from mponav.estimators import ins_core as core
 from mponav.estimators.base import Estimate
 from mponav.estimators.common import prepare_run, progress_chunks
 from mponav.estimators.ins_core import InsParams
-from mponav.ins.strapdown import earth_rates_nb
 from mponav.models import ins as model
 from mponav.models.ahrs import dcm_from_quat, skew3
+from mponav.models.strapdown import earth_rates_nb
 
 __all__ = ["PSEUDO_HEADING_R", "InsMpo", "InsMpoParams", "design_gain"]
 

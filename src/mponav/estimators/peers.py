@@ -45,12 +45,11 @@ from mponav.errors import ConfigError, MissingStreamError
 from mponav.estimators.base import Estimate
 from mponav.estimators.common import calibrated_log, resolve_declination
 from mponav.rotation import (
-    C_nb_from_q_wxyz,
+    Q_NED_FROM_ENU,
+    Q_NED_FROM_NWU,
     q_from_rotvec,
     q_multiply,
     q_normalize,
-    q_wxyz_from_C_nb,
-    q_wxyz_from_euler,
 )
 
 __all__ = [
@@ -67,10 +66,6 @@ __all__ = [
     "q_peer_from_nb",
 ]
 
-#: NED ← ENU: x_NED = y_ENU, y_NED = x_ENU, z_NED = −z_ENU.
-Q_NED_FROM_ENU = q_wxyz_from_C_nb(np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]))
-#: NED ← NWU: x_NED = x_NWU, y_NED = −y_NWU, z_NED = −z_NWU (180° about x).
-Q_NED_FROM_NWU = q_wxyz_from_C_nb(np.diag([1.0, -1.0, -1.0]))
 #: earth frame name → quaternion NED ← that frame
 EARTH_FRAMES = {"NED": np.array([1.0, 0.0, 0.0, 0.0]), "ENU": Q_NED_FROM_ENU, "NWU": Q_NED_FROM_NWU}
 
@@ -391,13 +386,10 @@ class MadgwickAhrs(_Peer):
 
 def initial_q_nb(acc_b, mag_b=None) -> np.ndarray:
     """Body→NED attitude from one accelerometer sample (roll, pitch) and one magnetometer
-    sample (magnetic heading; 0 without it)."""
+    sample (magnetic heading; 0 without it): the filters' own
+    :func:`mponav.models.ahrs.initial_attitude`."""
+    from mponav.models.ahrs import initial_attitude
+
     f = np.asarray(acc_b, dtype=float)
-    roll = math.atan2(-f[1], -f[2])
-    pitch = math.atan2(f[0], math.hypot(f[1], f[2]))
-    yaw = 0.0
-    if mag_b is not None:
-        C = C_nb_from_q_wxyz(q_wxyz_from_euler(np.array([roll, pitch, 0.0])))
-        m_n = C @ np.asarray(mag_b, dtype=float)
-        yaw = -math.atan2(m_n[1], m_n[0])
-    return q_wxyz_from_euler(np.array([roll, pitch, yaw]))
+    m = np.zeros(3) if mag_b is None else np.asarray(mag_b, dtype=float)
+    return initial_attitude(f, m, mag_b is not None, 0.0)

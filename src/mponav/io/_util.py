@@ -15,8 +15,6 @@ from mponav.errors import LogFormatError
 FRD_FROM_ZUP = np.array([1.0, -1.0, -1.0])
 #: The same rotation as a quaternion (sensor ← FRD and FRD ← sensor are equal: it is its own inverse).
 Q_ZUP_FROM_FRD = np.array([0.0, 1.0, 0.0, 0.0])
-#: NED ← ENU: swap x and y, negate z (a 180° rotation about the (1, 1, 0)/√2 axis).
-Q_NED_FROM_ENU = np.array([0.0, np.sqrt(0.5), np.sqrt(0.5), 0.0])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -275,31 +273,6 @@ def repair_time_order(t: np.ndarray) -> tuple[np.ndarray, int, int]:
     ts = t[order]
     keep = np.r_[True, ts[1:] != ts[:-1]] if len(ts) else np.zeros(0, bool)
     return order[keep], n_reordered, int((~keep).sum())
-
-
-def C_ne_from_lat_lon(lat, lon):
-    """DCM ECEF → NED at geodetic latitude/longitude (rad); vectorised."""
-    lat = np.asarray(lat, dtype=float)
-    lon = np.asarray(lon, dtype=float)
-    sl, cl, so, co = np.sin(lat), np.cos(lat), np.sin(lon), np.cos(lon)
-    z = np.zeros_like(lat)
-    return np.stack(
-        [
-            np.stack([-sl * co, -sl * so, cl], -1),
-            np.stack([-so, co, z], -1),
-            np.stack([-cl * co, -cl * so, -sl], -1),
-        ],
-        -2,
-    )
-
-
-def geodetic_from_ecef(p_e):
-    """(lat rad, lon rad, alt m above the WGS-84 ellipsoid) from ECEF positions ``(..., 3)``."""
-    import pymap3d
-
-    p = np.asarray(p_e, dtype=float)
-    lat, lon, alt = pymap3d.ecef2geodetic(p[..., 0], p[..., 1], p[..., 2], deg=False)
-    return np.asarray(lat, float), np.asarray(lon, float), np.asarray(alt, float)
 
 
 def zero_rows(*arrays) -> np.ndarray:

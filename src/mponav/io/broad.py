@@ -27,7 +27,7 @@ import numpy as np
 from mponav.errors import LogFormatError
 from mponav.io import _util
 from mponav.log import ImuStream, MagStream, ReferenceStream, SensorLog, sanitize
-from mponav.rotation import q_multiply
+from mponav.rotation import Q_NED_FROM_ENU, q_multiply
 
 __all__ = ["BROAD_FIELDS", "looks_broad", "q_nb_from_opt_quat", "read_broad"]
 
@@ -67,7 +67,7 @@ def looks_broad(path) -> bool:
 def q_nb_from_opt_quat(opt_quat) -> np.ndarray:
     """Body(FRD)→NED quaternions from BROAD ``opt_quat`` (IMU→ENU, magnetic north)."""
     q = np.asarray(opt_quat, dtype=float)
-    return q_multiply(q_multiply(_util.Q_NED_FROM_ENU, q), _util.Q_ZUP_FROM_FRD)
+    return q_multiply(q_multiply(Q_NED_FROM_ENU, q), _util.Q_ZUP_FROM_FRD)
 
 
 def _load_fields(path: Path) -> dict:
@@ -162,10 +162,12 @@ def read_broad(path) -> SensorLog:
     f = _load_fields(path)
     missing = [k for k in BROAD_FIELDS if k not in f]
     if missing:
-        found = ", ".join(k for k in f if not k.startswith("__"))
+        # a damaged file can hold field names that are bytes, not text
+        names = [k.decode("utf-8", "replace") if isinstance(k, bytes) else str(k) for k in f]
+        names = [k for k in names if not k.startswith("__")]
         raise LogFormatError(
-            path, f"missing field '{missing[0]}' of a BROAD trial (found: {found})"
-            + _util.closest_name(missing[0], [k for k in f if not k.startswith("__")])
+            path, f"missing field '{missing[0]}' of a BROAD trial (found: {', '.join(names)})"
+            + _util.closest_name(missing[0], names)
         )
     gyr = _as_rows(f["imu_gyr"], 3, "imu_gyr", path)
     n = len(gyr)

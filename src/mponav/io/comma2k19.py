@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mponav.earth import C_en, ecef_to_geodetic
 from mponav.errors import LogFormatError
 from mponav.io import _util
 from mponav.log import GpsStream, ImuStream, MagStream, ReferenceStream, SensorLog, sanitize
@@ -240,8 +241,8 @@ def _reference(seg: Path, meta: dict) -> ReferenceStream:
     if n_reordered or n_dup:
         meta.setdefault("timestamp_repairs", {})["reference"] = {"reordered": n_reordered, "duplicates_dropped": n_dup}
     t, p_e, v_e, q_eb = t[idx], p_e[idx], v_e[idx], q_eb[idx]
-    lat, lon, alt = _util.geodetic_from_ecef(p_e)
-    C_ne = _util.C_ne_from_lat_lon(lat, lon)
+    lat, lon, alt = ecef_to_geodetic(p_e)
+    C_ne = np.swapaxes(C_en(lat, lon), -1, -2)
     v_n = np.einsum("nij,nj->ni", C_ne, v_e)
     q_ne = q_wxyz_from_C_nb(C_ne)
     q_nb = q_canonical(q_multiply(q_ne, q_eb))

@@ -49,11 +49,18 @@ def looks_ulog(path) -> bool:
         return False
 
 
+def _f(x) -> np.ndarray:
+    """``x`` as float64.  A damaged file can hold signalling NaNs, whose cast raises
+    "invalid": they become NaN, which the log's sanitiser drops and counts."""
+    with np.errstate(invalid="ignore"):
+        return np.asarray(x, dtype=float)
+
+
 def _vec(d: dict, base: str, names=("[0]", "[1]", "[2]")):
     keys = [base + n for n in names]
     if not all(k in d for k in keys):
         return None
-    return np.column_stack([np.asarray(d[k], dtype=float) for k in keys])
+    return np.column_stack([_f(d[k]) for k in keys])
 
 
 def _time_s(d: dict) -> np.ndarray:
@@ -180,19 +187,19 @@ def _gps(topics, meta, repairs, gps_rate_hz):
     g = topics[name]
     n = len(g["timestamp"])
     if "latitude_deg" in g and "longitude_deg" in g:
-        lat, lon = np.asarray(g["latitude_deg"], float), np.asarray(g["longitude_deg"], float)
+        lat, lon = _f(g["latitude_deg"]), _f(g["longitude_deg"])
     elif "lat" in g and "lon" in g:
-        lat, lon = np.asarray(g["lat"], float) * 1e-7, np.asarray(g["lon"], float) * 1e-7
+        lat, lon = _f(g["lat"]) * 1e-7, _f(g["lon"]) * 1e-7
     else:
         return None
     if "altitude_ellipsoid_m" in g:
-        alt, alt_ref = np.asarray(g["altitude_ellipsoid_m"], float), "ellipsoid"
+        alt, alt_ref = _f(g["altitude_ellipsoid_m"]), "ellipsoid"
     elif "alt_ellipsoid" in g and np.any(np.asarray(g["alt_ellipsoid"]) != 0):
-        alt, alt_ref = np.asarray(g["alt_ellipsoid"], float) * 1e-3, "ellipsoid"
+        alt, alt_ref = _f(g["alt_ellipsoid"]) * 1e-3, "ellipsoid"
     elif "altitude_msl_m" in g:
-        alt, alt_ref = np.asarray(g["altitude_msl_m"], float), "MSL"
+        alt, alt_ref = _f(g["altitude_msl_m"]), "MSL"
     else:
-        alt, alt_ref = np.asarray(g.get("alt", np.full(n, np.nan)), float) * 1e-3, "MSL"
+        alt, alt_ref = _f(g.get("alt", np.full(n, np.nan))) * 1e-3, "MSL"
     v = _vec(g, "vel_", ("n_m_s", "e_m_s", "d_m_s"))
     if v is None:
         v = np.full((n, 3), np.nan)

@@ -208,16 +208,20 @@ def quat_from_euler(roll, pitch, yaw):
 
 
 @njit(cache=True)
+def magnetic_yaw(roll, pitch, mag_b, declination):
+    """True heading (rad) of one magnetometer sample at the given roll and pitch: the field
+    levelled into NED at yaw 0, its direction, and the declination added."""
+    m_n = dcm_from_quat(quat_from_euler(roll, pitch, 0.0)) @ mag_b
+    return wrap(declination - math.atan2(m_n[1], m_n[0]))
+
+
+@njit(cache=True)
 def initial_attitude(f_b, mag_b, has_mag, declination):
     """Attitude from one accelerometer and (optionally) one magnetometer sample.
 
     Without a magnetometer the yaw is set to 0 (the caller marks it uninitialised)."""
     roll, pitch = level_attitude(f_b)
-    yaw = 0.0
-    if has_mag:
-        q0 = quat_from_euler(roll, pitch, 0.0)
-        m_n = dcm_from_quat(q0) @ mag_b
-        yaw = wrap(declination - math.atan2(m_n[1], m_n[0]))
+    yaw = magnetic_yaw(roll, pitch, mag_b, declination) if has_mag else 0.0
     return quat_from_euler(roll, pitch, yaw)
 
 

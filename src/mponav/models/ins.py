@@ -1,6 +1,6 @@
 """The INS error-state model shared by the INS estimators (EKF and MPO): 15 states.
 
-Nominal state: ``nav`` (:mod:`mponav.ins.strapdown`: lat, lon, alt, v_n, q_wxyz), gyro bias
+Nominal state: ``nav`` (:mod:`mponav.models.strapdown`: lat, lon, alt, v_n, q_wxyz), gyro bias
 ``b_g`` (rad/s) and accelerometer bias ``b_a`` (m/s²), both in body axes; the IMU is
 corrected as ``ω = ω̃ − b_g``, ``f = f̃ − b_a``.
 
@@ -14,7 +14,7 @@ angles), ``δv_n`` (m/s), ``ε_n`` the attitude error as in :mod:`mponav.models.
 
 Continuous error dynamics ``δx' = F δx + G w`` (Groves 2nd ed. §14.2 in the local-navigation
 frame, re-derived for these error definitions; checked by finite differences of the
-nonlinear mechanisation :func:`mponav.ins.strapdown.nav_rates` in the tests)::
+nonlinear mechanisation :func:`mponav.models.strapdown.nav_rates` in the tests)::
 
     δp'  = F_pp δp + δv                                   (curvilinear terms of v)
     δv'  = −[f_n×] ε − C δb_a − [(2ω_ie + ω_en)×] δv + [v×](2 δω_ie + δω_en) + δg
@@ -57,7 +57,6 @@ import numpy as np
 from numba import njit
 
 from mponav import earth
-from mponav.ins.strapdown import earth_rates_nb, radii_nb
 from mponav.models.ahrs import (
     course_innovation,
     dcm_from_quat,
@@ -67,6 +66,7 @@ from mponav.models.ahrs import (
     quat_normalize,
     skew3,
 )
+from mponav.models.strapdown import earth_rates_nb, radii_nb
 
 __all__ = [
     "I_ATT",
