@@ -805,12 +805,6 @@ def apply_correction(s, p, dx):
     return C
 
 
-@njit(cache=True)
-def gate_scale(nis, gate):
-    """Soft gate: the measurement variance is multiplied by this (1 inside the gate)."""
-    return 1.0 if nis <= gate else nis / gate
-
-
 def stream_arrays(log, sat=None):
     """Flat arrays for the batch kernels, and per-IMU-sample index ranges of the other
     streams (a measurement at time t is used at the first IMU sample at or after t).

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["Estimate"]
+__all__ = ["Estimate", "KalmanState"]
 
 
 @dataclass
@@ -39,3 +39,17 @@ class Estimate:
 
     def __len__(self):
         return len(self.t)
+
+
+class KalmanState:
+    """``get_state`` / ``set_state`` of a Kalman filter whose whole state is its flat state
+    array ``state`` and its covariance ``P`` (the AHRS and INS EKFs)."""
+
+    state: np.ndarray
+    P: np.ndarray
+
+    def get_state(self):
+        return self.state.copy(), self.P.copy()
+
+    def set_state(self, saved) -> None:
+        self.state, self.P = saved[0].copy(), saved[1].copy()

@@ -5,10 +5,11 @@ Nominal state ``q_wxyz`` and gyro bias; error state and models from
 acceleration compensation, magnetic disturbance checks, innovations) from
 :mod:`mponav.estimators.ahrs_core`, shared with the MPO.
 
-Kalman algebra: discrete propagation ``P ← Φ P Φᵀ + Q_d`` with ``Φ = I + F dt`` (exact,
-F² = 0) and ``Q_d`` the exact integral for constant ``C_nb`` over the step; updates in
-Joseph form with a linear solve (no explicit inverse of S); a soft χ² gate scales R by
-NIS/gate when the normalised innovation is too large.
+Kalman algebra (:mod:`mponav.estimators.kalman`, shared with the INS EKF): discrete
+propagation ``P ← Φ P Φᵀ + Q_d`` with ``Φ = I + F dt`` (exact, F² = 0) by blocks and ``Q_d``
+the exact integral for constant ``C_nb`` over the step; Joseph-form updates; a soft χ² gate
+scales R by NIS/gate when the normalised innovation is too large.  The batch kernel hands
+its work arrays (:func:`ekf_workspace`) to every step: no allocation in that algebra.
 
 A saturated gyro (found by :func:`mponav.estimators.common.imu_saturation`, handed in as the
 last array of :func:`ahrs_core.stream_arrays`) is still integrated at its clipped rate, but
@@ -26,8 +27,9 @@ import numpy as np
 from numba import njit
 
 from mponav.estimators import ahrs_core as core
+from mponav.estimators import kalman
 from mponav.estimators.ahrs_core import AhrsParams
-from mponav.estimators.base import Estimate
+from mponav.estimators.base import Estimate, KalmanState
 from mponav.estimators.common import prepare_run, progress_chunks
 from mponav.models.ahrs import dcm_from_quat
 
@@ -35,25 +37,31 @@ __all__ = ["EkfAhrs", "ekf_reference_run", "ekf_step"]
 
 
 @njit(cache=True)
-def ekf_predict(P, C_nb, dt, p):
-    """``P ← Φ P Φᵀ + Q_d`` using the block structure of Φ = [[I, −C dt], [0, I]]."""
+def ekf_workspace():
+    """Work arrays of :func:`ekf_step`: Kalman update work, ``M`` (3, 3), ``ν`` and ``r``
+    of a scalar measurement, ``r`` of a 3-vector one, ``δx`` (6)."""
+    return (kalman.update_work(6, 3), np.empty((3, 3)), np.empty(1), np.empty(1), np.empty(3),
+            np.empty(6))
+
+
+@njit(cache=True)
+def ekf_predict(P, C_nb, dt, p, M):
+    """``P ← Φ P Φᵀ + Q_d`` using the block structure of Φ = [[I, −C dt], [0, I]]
+    (``M`` (3, 3) work)."""
     qa = p[core.P_ARW] ** 2
     qb = p[core.P_BIAS_RW] ** 2
-    M = -C_nb * dt
-    A = P[0:3, 0:3].copy()
-    B = P[0:3, 3:6].copy()
-    D = P[3:6, 3:6].copy()
-    MD = M @ D
-    A2 = A + M @ B.T + B @ M.T + MD @ M.T
-    B2 = B + MD
     for i in range(3):
-        A2[i, i] += qa * dt + qb * dt**3 / 3.0
-        D[i, i] += qb * dt
-    B2 += -C_nb * (qb * dt * dt / 2.0)
-    P[0:3, 0:3] = 0.5 * (A2 + A2.T)
-    P[0:3, 3:6] = B2
-    P[3:6, 0:3] = B2.T
-    P[3:6, 3:6] = D
+        for j in range(3):
+            M[i, j] = -C_nb[i, j] * dt
+    kalman.cov_predict_shear(P, M, 3)
+    qab = qb * dt * dt / 2.0
+    for i in range(3):
+        P[i, i] += qa * dt + qb * dt**3 / 3.0
+        P[3 + i, 3 + i] += qb * dt
+        for j in range(3):
+            v = -C_nb[i, j] * qab
+            P[i, 3 + j] += v
+            P[3 + j, i] += v
 
 
 @njit(cache=True)
@@ -71,30 +79,24 @@ def saturation_noise(P, C_nb, rate_sat, dt):
 
 
 @njit(cache=True)
-def kf_update(P, nu, H, r, gate, heading_only=False):
-    """Kalman update with isotropic measurement variance ``r`` (Joseph form).
+def _update(P, nu, H, r, gate, heading_only, kw, rv, dx):
+    """Soft-gated update with isotropic variance ``r`` (:func:`kalman.kalman_update`), the
+    correction into ``dx``; ``rv`` (m,) and ``kw`` work.  Returns True when gated.
 
     ``heading_only`` zeroes the gain rows of the tilt errors (ε_n,x, ε_n,y): a heading
     measurement then cannot pull roll and pitch through the covariance's cross terms (the
-    Joseph form keeps P right for such a sub-optimal gain).  Returns ``(dx, gated)``."""
+    Joseph form keeps P right for such a sub-optimal gain)."""
     m = nu.shape[0]
-    PHt = P @ H.T
-    S = H @ PHt
     for i in range(m):
-        S[i, i] += r
-    nis = nu @ np.linalg.solve(S, nu)
-    scale = core.gate_scale(nis, gate)
-    if scale > 1.0:
-        for i in range(m):
-            S[i, i] += r * (scale - 1.0)
-    K = np.linalg.solve(S, PHt.T).T  # S symmetric: K = P Hᵀ S⁻¹
-    if heading_only:
-        K[0:2, :] = 0.0
-    dx = K @ nu
-    IKH = np.eye(6) - K @ H
-    P2 = IKH @ P @ IKH.T + (r * scale) * (K @ K.T)
-    P[:, :] = 0.5 * (P2 + P2.T)
-    return dx, scale > 1.0
+        rv[i] = r
+    z1 = 2 if heading_only else 0
+    if m == 1:  # literal sizes: the compiler unrolls the loops (kalman module docstring)
+        used, _, scale = kalman.kalman_update_n(P, nu, H, rv, gate, False, 0, z1, dx, kw, 6, 1)
+    elif m == 3:
+        used, _, scale = kalman.kalman_update_n(P, nu, H, rv, gate, False, 0, z1, dx, kw, 6, 3)
+    else:
+        used, _, scale = kalman.kalman_update(P, nu, H, rv, gate, False, 0, z1, dx, kw)
+    return scale > 1.0 or not used
 
 
 @njit(cache=True)
@@ -145,16 +147,25 @@ def ekf_step(s, P, p, t, gyr, acc, mags, gps, sat):
 
     ``mags`` (M, 3); ``gps`` (G, 6) rows ``t, vn, ve, vd, course, speed``; ``sat`` (4,)
     this sample's saturation (:func:`ahrs_core.stream_arrays`)."""
+    kw, M, nu1, r1, r3, dx = ekf_workspace()
+    _ekf_step(s, P, p, t, gyr, acc, mags, 0, mags.shape[0], gps, 0, gps.shape[0], sat,
+              kw, M, nu1, r1, r3, dx)
+
+
+@njit(cache=True)
+def _ekf_step(s, P, p, t, gyr, acc, mag, m0, m1, gps, g0, g1, sat, kw, M, nu1, r1, r3, dx):
+    """:func:`ekf_step` on rows ``m0:m1`` of ``mag`` and ``g0:g1`` of ``gps``, with the
+    work arrays of :func:`ekf_workspace` (whole arrays and ranges: no views per sample)."""
     if s[core.S_INIT] == 0.0:
-        ekf_init(s, P, p, t, gyr, acc, mags, gps, sat)
+        ekf_init(s, P, p, t, gyr, acc, mag[m0:m1], gps[g0:g1], sat)
         return
     dt, C = core.core_propagate(s, t, gyr)
     rate_sat, _ = core.core_saturation(s, sat)
     core.course_accumulate(s, p, C, acc, dt)
-    ekf_predict(P, C, dt, p)
+    ekf_predict(P, C, dt, p, M)
     if core.saturated(rate_sat):
         saturation_noise(P, C, rate_sat, dt)
-    for i in range(gps.shape[0]):
+    for i in range(g0, g1):
         core.core_gps_fix(s, gps[i, 0], gps[i, 1:4], C)
         if core.course_ok(s, p, gps[i, 5]):
             nu, H, r, _ = core.course_meas(s, p, t, C, gps[i, 4])
@@ -163,14 +174,15 @@ def ekf_step(s, P, p, t, gyr, acc, mags, gps, sat):
                 C = dcm_from_quat(s[core.S_Q : core.S_Q + 4])
                 continue
             _first_course(s, P, p)
-            dx, gated = kf_update(P, np.array([nu]), H, r, p[core.P_GATE_HEADING])
+            nu1[0] = nu
+            gated = _update(P, nu1, H, r, p[core.P_GATE_HEADING], False, kw, r1, dx)
             s[core.S_N_COURSE] += 1.0
             s[core.S_N_COURSE_GATED] += 1.0 if gated else 0.0
             C = core.apply_correction(s, p, dx)
     if core.core_acc_ready(s, p, acc, sat[3]):
         n_block = s[core.S_ACC_N]
         nu, H, r, dta, _ = core.gravity_innovation(s, p, t, C)
-        dx, gated = kf_update(P, nu, H, r, p[core.P_GATE_ACC])
+        gated = _update(P, nu, H, r, p[core.P_GATE_ACC], False, kw, r3, dx)
         if not gated:
             core.sat_tilt_back(s, core.SAT_RECOVER_NONE)
         s[core.S_N_ACC] += 1.0
@@ -178,21 +190,22 @@ def ekf_step(s, P, p, t, gyr, acc, mags, gps, sat):
         C = core.apply_correction(s, p, dx)
         if core.at_rest(s, p, t):
             nu, H, r = core.zero_rate_innovation(s, p, dta, n_block)
-            dx, _ = kf_update(P, nu, H, r, 1e300)
+            _update(P, nu, H, r, 1e300, False, kw, r3, dx)
             s[core.S_N_ZARU] += 1.0
             C = core.apply_correction(s, p, dx)
         core.end_block(s)
     if p[core.P_USE_MAG] > 0.0:
-        for i in range(mags.shape[0]):
-            ok, nu, H, r, _ = core.mag_innovation(s, p, t, C, mags[i])
+        for i in range(m0, m1):
+            ok, nu, H, r, _ = core.mag_innovation(s, p, t, C, mag[i])
             if not ok:
                 continue
             if s[core.S_YAW_OK] == 0.0:
                 _heading_reset(s, P, p, nu, r)
                 C = dcm_from_quat(s[core.S_Q : core.S_Q + 4])
                 continue
-            dx, gated = kf_update(P, np.array([nu]), H, r, p[core.P_GATE_HEADING],
-                                  p[core.P_MAG_HEADING_ONLY] > 0.0)
+            nu1[0] = nu
+            gated = _update(P, nu1, H, r, p[core.P_GATE_HEADING],
+                            p[core.P_MAG_HEADING_ONLY] > 0.0, kw, r1, dx)
             s[core.S_N_MAG] += 1.0
             s[core.S_N_MAG_GATED] += 1.0 if gated else 0.0
             C = core.apply_correction(s, p, dx)
@@ -201,18 +214,21 @@ def ekf_step(s, P, p, t, gyr, acc, mags, gps, sat):
 @njit(cache=True)
 def ekf_run_kernel(s, P, p, t, gyr, acc, mag, mag_hi, gps, gps_hi, sat, k0, k1, q_out, b_out,
                    pd_out):
+    kw, M, nu1, r1, r3, dx = ekf_workspace()
     for k in range(k0, k1):
         m_lo = mag_hi[k - 1] if k > 0 else 0
         g_lo = gps_hi[k - 1] if k > 0 else 0
-        ekf_step(s, P, p, t[k], gyr[k], acc[k], mag[m_lo : mag_hi[k]], gps[g_lo : gps_hi[k]],
-                 sat[k])
-        q_out[k] = s[core.S_Q : core.S_Q + 4]
-        b_out[k] = s[core.S_B : core.S_B + 3]
+        _ekf_step(s, P, p, t[k], gyr[k], acc[k], mag, m_lo, mag_hi[k], gps, g_lo, gps_hi[k],
+                  sat[k], kw, M, nu1, r1, r3, dx)
+        for i in range(4):
+            q_out[k, i] = s[core.S_Q + i]
+        for i in range(3):
+            b_out[k, i] = s[core.S_B + i]
         for i in range(6):
             pd_out[k, i] = P[i, i]
 
 
-class EkfAhrs:
+class EkfAhrs(KalmanState):
     """EKF AHRS.  Streaming: ``reset()`` then ``step(...)`` per IMU sample; batch: ``run(log)``."""
 
     name = "ekf"
@@ -229,12 +245,6 @@ class EkfAhrs:
         self.state = core.new_state()
         self.P = np.zeros((6, 6))
         self._p = self.params.to_array()
-
-    def get_state(self):
-        return self.state.copy(), self.P.copy()
-
-    def set_state(self, saved) -> None:
-        self.state, self.P = saved[0].copy(), saved[1].copy()
 
     def step(self, t: float, gyr_b, acc_b, mag_b=None, gps=None) -> np.ndarray:
         """One IMU sample (rad/s, m/s²); ``mag_b`` (3,) or (M, 3) samples that arrived since
@@ -299,11 +309,13 @@ def _gps_rows(gps) -> np.ndarray:
 # ---- plain NumPy reference ---------------------------------------------------------------
 def ekf_reference_run(log, params: AhrsParams | None = None) -> np.ndarray:
     """The same filter written with dense NumPy algebra (``Φ P Φᵀ + Q_d`` with explicit
-    matrices, ``K = P Hᵀ S⁻¹`` by ``numpy.linalg.solve``) and the shared core run as plain
-    Python (``.py_func``).  Slow; the tests compare the compiled kernel against it."""
-    from mponav.models import ahrs as m
-
+    matrices, ``K = P Hᵀ S⁻¹`` by ``numpy.linalg.solve``), independent of
+    :mod:`mponav.estimators.kalman`, and the shared core's steps as plain Python
+    (``.py_func``; the model functions they call are still the compiled ones: the run with no
+    compiled code at all is ``tests/_nojit_kernels.py``).  Slow; the tests compare the
+    compiled kernel against it."""
     from mponav.estimators.common import imu_saturation, saturation_array
+    from mponav.models import ahrs as m
 
     params = params or AhrsParams()
     p = params.to_array()

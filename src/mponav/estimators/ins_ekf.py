@@ -1,15 +1,15 @@
 """Loosely coupled INS/GPS extended Kalman filter (``ins-ekf``), 15-state error state.
 
 Process and measurement models from :mod:`mponav.models.ins`, mechanisation from
-:mod:`mponav.ins.strapdown`, everything else shared with the MPO in
+:mod:`mponav.models.strapdown`, everything else shared with the MPO in
 :mod:`mponav.estimators.ins_core`.
 
-Kalman algebra: at every IMU sample ``P ← Φ P Φᵀ + Q dt`` with ``Φ = I + F dt`` (F from the
-current estimate and the step's specific force); updates in Joseph form with a linear solve
-(no inverse of S), a hard χ² gate (a measurement whose normalised innovation squared
-exceeds the gate is not used, and counted).  While the heading is still unknown (no
-magnetometer, the course not yet found to be a heading) the yaw row of every gain is
-zeroed, so that GPS velocity does not drag an arbitrary yaw through a linearisation that
+Kalman algebra (:mod:`mponav.estimators.kalman`, shared with the AHRS EKF): at every IMU
+sample ``P ← Φ P Φᵀ + Q dt`` with ``Φ = I + F dt`` (F from the current estimate and the
+step's specific force); Joseph-form updates with a hard χ² gate (a measurement whose
+normalised innovation squared exceeds the gate is not used, and counted).  While the
+heading is still unknown (no magnetometer, the course not yet found to be a heading) the
+yaw row of every gain is zeroed, so that GPS velocity does not drag an arbitrary yaw through a linearisation that
 does not hold; and while the vehicle moves meanwhile (GPS speed ≥ ``FREEZE_MOVING_M_S``)
 the tilt and bias rows too, since the residual then comes from the acceleration turned by
 the unknown heading.  When the yaw is then set from the course, position, velocity and the
@@ -35,7 +35,8 @@ import numpy as np
 from numba import njit
 
 from mponav.estimators import ins_core as core
-from mponav.estimators.base import Estimate
+from mponav.estimators import kalman
+from mponav.estimators.base import Estimate, KalmanState
 from mponav.estimators.common import prepare_run, progress_chunks
 from mponav.estimators.ins_core import InsParams
 from mponav.models import ins as model
@@ -53,65 +54,47 @@ __all__ = ["InsEkf", "ins_ekf_step"]
 
 
 @njit(cache=True)
-def ekf_predict(s, P, p, dt):
+def ins_workspace():
+    """Work arrays of :func:`ins_ekf_step`: Kalman update work, propagation work (15, 15),
+    ``ν`` and ``r`` of a scalar measurement, ``δx`` (15)."""
+    return (kalman.update_work(15, 3), np.empty((15, 15)), np.empty(1), np.empty(1),
+            np.empty(15))
+
+
+@njit(cache=True)
+def ekf_predict(s, P, p, dt, W):
+    """``P ← Φ P Φᵀ + Q dt`` (``W`` (15, 15) work)."""
     nav = s[core.S_NAV : core.S_NAV + 10]
     C = dcm_from_quat(nav[6:10])
     F = model.error_jacobian(nav[0], nav[2], nav[3:6], C, s[core.S_FN : core.S_FN + 3],
                              p[core.P_TAU_G], p[core.P_TAU_A])
-    Phi = F * dt
-    for i in range(15):
-        Phi[i, i] += 1.0
-    P2 = Phi @ P @ Phi.T
-    q = (0.0, 0.0, 0.0, p[core.P_VRW] ** 2, p[core.P_ARW] ** 2, p[core.P_BG_RW] ** 2,
-         p[core.P_BA_RW] ** 2)
-    w = s[core.S_GYR : core.S_GYR + 3] - s[core.S_BG : core.S_BG + 3]
-    q_rate = p[core.P_RATE_ERR] * (w[0] ** 2 + w[1] ** 2 + w[2] ** 2)
+    kalman.cov_predict_n(P, F, dt, W, 15)  # a literal size: unrolled (kalman docstring)
+    q_rate = 0.0
     for i in range(3):
-        P2[3 + i, 3 + i] += q[3] * dt
-        P2[6 + i, 6 + i] += (q[4] + q_rate) * dt
-        P2[9 + i, 9 + i] += q[5] * dt
-        P2[12 + i, 12 + i] += q[6] * dt
-    P[:, :] = 0.5 * (P2 + P2.T)
+        w = s[core.S_GYR + i] - s[core.S_BG + i]
+        q_rate += w * w
+    q_rate *= p[core.P_RATE_ERR]
+    q_v, q_a = p[core.P_VRW] ** 2 * dt, (p[core.P_ARW] ** 2 + q_rate) * dt
+    q_bg, q_ba = p[core.P_BG_RW] ** 2 * dt, p[core.P_BA_RW] ** 2 * dt
+    for i in range(3):
+        P[3 + i, 3 + i] += q_v
+        P[6 + i, 6 + i] += q_a
+        P[9 + i, 9 + i] += q_bg
+        P[12 + i, 12 + i] += q_ba
 
 
 @njit(cache=True)
-def kf_update(s, P, nu, H, r, gate, freeze):
-    """Gated Kalman update with diagonal measurement variances ``r``.  Returns
-    ``(accepted, nis)``; a rejected measurement leaves state and P untouched.  ``freeze``:
-    0 every state corrected, 1 not the yaw (unknown), 2 none of the attitude and biases
-    (the yaw unknown while moving: see :data:`FREEZE_MOVING_M_S`)."""
-    m = nu.shape[0]
-    PHt = P @ H.T
-    S = H @ PHt
-    for i in range(m):
-        S[i, i] += r[i]
-    nis = nu @ np.linalg.solve(S, nu)
-    if not nis <= gate:
-        return False, nis
-    K = np.linalg.solve(S, PHt.T).T
-    if freeze == 1:
-        K[8, :] = 0.0
-    elif freeze == 2:
-        K[6:15, :] = 0.0
-    dx = K @ nu
-    IKH = -K @ H
-    for i in range(15):
-        IKH[i, i] += 1.0
-    KRK = np.zeros((15, 15))
-    for j in range(m):
-        for a in range(15):
-            for b in range(15):
-                KRK[a, b] += K[a, j] * r[j] * K[b, j]
-    P2 = IKH @ P @ IKH.T + KRK
-    P[:, :] = 0.5 * (P2 + P2.T)
-    nav = s[core.S_NAV : core.S_NAV + 10].copy()
-    bg = s[core.S_BG : core.S_BG + 3].copy()
-    ba = s[core.S_BA : core.S_BA + 3].copy()
-    model.inject_nav_error(nav, bg, ba, dx)
-    s[core.S_NAV : core.S_NAV + 10] = nav
-    s[core.S_BG : core.S_BG + 3] = bg
-    s[core.S_BA : core.S_BA + 3] = ba
-    return True, nis
+def _correct(s, P, nu, H, r, gate, freeze, kw, dx):
+    """Hard-gated update (:func:`kalman.kalman_update`) injected into the nominal state
+    (``kw``, ``dx`` work).  Returns ``(accepted, nis)``; a rejected measurement leaves state
+    and P untouched.  ``freeze``: 0 every state corrected, 1 not the yaw (unknown), 2 none
+    of the attitude and biases (the yaw unknown while moving: see :data:`FREEZE_MOVING_M_S`)."""
+    z0, z1 = (8, 9) if freeze == 1 else ((6, 15) if freeze == 2 else (0, 0))
+    ok, nis, _ = kalman.kalman_update(P, nu, H, r, gate, True, z0, z1, dx, kw)
+    if ok:
+        model.inject_nav_error(s[core.S_NAV : core.S_NAV + 10], s[core.S_BG : core.S_BG + 3],
+                               s[core.S_BA : core.S_BA + 3], dx)
+    return ok, nis
 
 
 @njit(cache=True)
@@ -150,7 +133,7 @@ def _reset_yaw_cov(P, p, v_g):
 
 
 @njit(cache=True)
-def ekf_gps(s, P, p, t, row, nis_row, lag):
+def ekf_gps(s, P, p, t, row, nis_row, lag, kw, nu1, r1, dx):
     core.course_test(s, p, row)  # before any use of this fix's course as a heading
     v_g = row[4:7]
     vel_ok = np.isfinite(v_g[0]) and np.isfinite(v_g[1]) and np.isfinite(v_g[2])
@@ -178,7 +161,7 @@ def ekf_gps(s, P, p, t, row, nis_row, lag):
     lever = p[core.P_LEVER : core.P_LEVER + 3]
     nu, H = model.gps_position_innovation(s[core.S_NAV : core.S_NAV + 10], row[1], row[2], row[3],
                                           lever, lag)
-    ok, nis = kf_update(s, P, nu, H, core.pos_noise(p), p[core.P_GATE_POS], freeze)
+    ok, nis = _correct(s, P, nu, H, core.pos_noise(p), p[core.P_GATE_POS], freeze, kw, dx)
     nis_row[0] = nis
     if ok:
         s[core.S_N_POS] += 1.0
@@ -193,7 +176,7 @@ def ekf_gps(s, P, p, t, row, nis_row, lag):
     if vel_ok:
         nu, H = model.gps_velocity_innovation(s[core.S_NAV : core.S_NAV + 10], v_g,
                                               core.omega_corrected(s), lever)
-        ok, nis = kf_update(s, P, nu, H, core.vel_noise(p), p[core.P_GATE_VEL], freeze)
+        ok, nis = _correct(s, P, nu, H, core.vel_noise(p), p[core.P_GATE_VEL], freeze, kw, dx)
         nis_row[1] = nis
         if ok:
             s[core.S_N_VEL] += 1.0
@@ -204,8 +187,8 @@ def ekf_gps(s, P, p, t, row, nis_row, lag):
             if ok and core.course_realign(s, p, row[0], nu_c):
                 _reset_yaw_cov(P, p, v_g)
             elif ok:
-                acc, _ = kf_update(s, P, np.array([nu_c]), H, np.array([r]),
-                                   p[core.P_GATE_HEADING], 0)
+                nu1[0], r1[0] = nu_c, r
+                acc, _ = _correct(s, P, nu1, H, r1, p[core.P_GATE_HEADING], 0, kw, dx)
                 if core.course_done(s, p, row[0], acc, nu_c):
                     _reset_yaw_cov(P, p, v_g)
 
@@ -215,22 +198,34 @@ def ins_ekf_step(s, P, p, t, gyr, acc, mags, gps, nis_out, P_out):
     """One IMU sample with the magnetometer samples and screened GPS rows
     ``(t, lat, lon, alt, vn, ve, vd)`` that arrived since the previous one.  ``nis_out``
     (len(gps), 2) and ``P_out`` (len(gps), 15, 15) receive each fix's NIS and covariance."""
+    kw, W, nu1, r1, dx = ins_workspace()
+    _ins_step(s, P, p, t, gyr, acc, mags, 0, mags.shape[0], gps, 0, gps.shape[0], nis_out,
+              P_out, kw, W, nu1, r1, dx)
+
+
+@njit(cache=True)
+def _ins_step(s, P, p, t, gyr, acc, mag, m0, m1, gps, g0, g1, nis_out, P_out, kw, W, nu1, r1,
+              dx):
+    """:func:`ins_ekf_step` on rows ``m0:m1`` of ``mag`` and ``g0:g1`` of ``gps``,
+    ``nis_out`` and ``P_out``, with the work arrays of :func:`ins_workspace` (whole arrays
+    and ranges: no views per sample)."""
     if s[core.S_INIT] == 0.0:
-        if core.align_accumulate(s, p, t, gyr, acc, mags, gps):
+        if core.align_accumulate(s, p, t, gyr, acc, mag[m0:m1], gps[g0:g1]):
             ekf_init(s, P, p, t)
         return
     dt = core.propagate(s, t, gyr, acc)
-    ekf_predict(s, P, p, dt)
-    for i in range(gps.shape[0]):
-        ekf_gps(s, P, p, t, gps[i], nis_out[i], t - gps[i, 0])
+    ekf_predict(s, P, p, dt, W)
+    for i in range(g0, g1):
+        ekf_gps(s, P, p, t, gps[i], nis_out[i], t - gps[i, 0], kw, nu1, r1, dx)
         P_out[i] = P
     if p[core.P_USE_MAG] > 0.0 and s[core.S_YAW_OK] > 0.0:
-        for i in range(mags.shape[0]):
-            if not core.mag_ok(s, p, t, mags[i]):
+        for i in range(m0, m1):
+            if not core.mag_ok(s, p, t, mag[i]):
                 continue
-            nu, H, _ = model.heading_innovation(s[core.S_NAV : core.S_NAV + 10], mags[i], p[core.P_DECL])
-            ok, _ = kf_update(s, P, np.array([nu]), H, np.array([p[core.P_SIG_MAG] ** 2]),
-                              p[core.P_GATE_HEADING], 0)
+            nu, H, _ = model.heading_innovation(s[core.S_NAV : core.S_NAV + 10], mag[i],
+                                                p[core.P_DECL])
+            nu1[0], r1[0] = nu, p[core.P_SIG_MAG] ** 2
+            ok, _ = _correct(s, P, nu1, H, r1, p[core.P_GATE_HEADING], 0, kw, dx)
             if ok:
                 s[core.S_N_MAG] += 1.0
             else:
@@ -240,24 +235,28 @@ def ins_ekf_step(s, P, p, t, gyr, acc, mags, gps, nis_out, P_out):
 @njit(cache=True)
 def ins_ekf_kernel(s, P, p, t, gyr, acc, mag, mag_hi, gps, gps_hi, k0, k1,
                    q_out, nav_out, bg_out, ba_out, pd_out, nis_out, gP_out, gk_out):
+    kw, W, nu1, r1, dx = ins_workspace()
     for k in range(k0, k1):
         m_lo = mag_hi[k - 1] if k > 0 else 0
         g_lo = gps_hi[k - 1] if k > 0 else 0
         g_hi = gps_hi[k]
-        ins_ekf_step(s, P, p, t[k], gyr[k], acc[k], mag[m_lo : mag_hi[k]], gps[g_lo:g_hi],
-                     nis_out[g_lo:g_hi], gP_out[g_lo:g_hi])
+        _ins_step(s, P, p, t[k], gyr[k], acc[k], mag, m_lo, mag_hi[k], gps, g_lo, g_hi,
+                  nis_out, gP_out, kw, W, nu1, r1, dx)
         for g in range(g_lo, g_hi):
             gk_out[g] = k
         if s[core.S_INIT] > 0.0:
-            nav_out[k] = s[core.S_NAV : core.S_NAV + 10]
-            q_out[k] = s[core.S_NAV + 6 : core.S_NAV + 10]
-            bg_out[k] = s[core.S_BG : core.S_BG + 3]
-            ba_out[k] = s[core.S_BA : core.S_BA + 3]
+            for i in range(10):
+                nav_out[k, i] = s[core.S_NAV + i]
+            for i in range(4):
+                q_out[k, i] = s[core.S_NAV + 6 + i]
+            for i in range(3):
+                bg_out[k, i] = s[core.S_BG + i]
+                ba_out[k, i] = s[core.S_BA + i]
             for i in range(15):
                 pd_out[k, i] = P[i, i]
 
 
-class InsEkf:
+class InsEkf(KalmanState):
     """INS/GPS EKF.  Streaming: ``reset()`` then ``step(...)`` per IMU sample; batch:
     ``run(log)`` (the same kernel)."""
 
@@ -275,12 +274,6 @@ class InsEkf:
         self.state = core.new_state()
         self.P = np.zeros((15, 15))
         self._p = self.params.to_array()
-
-    def get_state(self):
-        return self.state.copy(), self.P.copy()
-
-    def set_state(self, saved) -> None:
-        self.state, self.P = saved[0].copy(), saved[1].copy()
 
     def step(self, t: float, gyr_b, acc_b, mag_b=None, gps=None) -> np.ndarray:
         """One IMU sample (rad/s, m/s²); ``mag_b`` (3,) or (M, 3) magnetometer samples since

@@ -47,6 +47,7 @@ from numba import njit
 
 from mponav.errors import ConfigError
 from mponav.estimators import ahrs_core as core
+from mponav.estimators import kalman
 from mponav.estimators.ahrs_core import AhrsParams
 from mponav.estimators.base import Estimate
 from mponav.estimators.common import prepare_run, progress_chunks
@@ -309,7 +310,7 @@ def mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps, sat):
                 C = model.dcm_from_quat(s[core.S_Q : core.S_Q + 4])
                 continue
             core.first_course(s, p)  # the heading source is the course from now on
-            scale = core.gate_scale(nu * nu / r, core.course_gate(s, p, nu * nu / r, mp[M_GATE_OPEN]))
+            scale = kalman.gate_scale(nu * nu / r, core.course_gate(s, p, nu * nu / r, mp[M_GATE_OPEN]))
             s[core.S_N_COURSE] += 1.0
             s[core.S_N_COURSE_GATED] += 1.0 if scale > 1.0 else 0.0
             C = _correct(s, p, Lt, 4, 1, np.array([nu]), _cap(dtc, mp[M_DT_GPS], mp[M_DT_CAP]), 1.0 / scale, C)
@@ -318,7 +319,7 @@ def mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps, sat):
         nu, H, r, dta, f_n = core.gravity_innovation(s, p, t, C)
         gs[G_FN_NOW : G_FN_NOW + 3] = f_n
         r_nom = p[core.P_SIG_ACC] ** 2
-        scale = core.gate_scale(nu @ nu / r, p[core.P_GATE_ACC])
+        scale = kalman.gate_scale(nu @ nu / r, p[core.P_GATE_ACC])
         if s[core.S_SAT_RECOVER] == core.SAT_RECOVER_TILT:
             # after a saturated gyro the tilt may be far off: no gate until it is back
             if scale == 1.0:
@@ -345,7 +346,7 @@ def mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps, sat):
                 core.yaw_reset(s, nu)
                 C = model.dcm_from_quat(s[core.S_Q : core.S_Q + 4])
                 continue
-            scale = core.gate_scale(nu * nu / r, p[core.P_GATE_HEADING])
+            scale = kalman.gate_scale(nu * nu / r, p[core.P_GATE_HEADING])
             if s[core.S_SAT_RECOVER] == core.SAT_RECOVER_TILT:
                 scale = 1.0  # after a saturated gyro: no gate until the tilt is back
             elif s[core.S_SAT_RECOVER] == core.SAT_RECOVER_HEADING:
@@ -613,7 +614,9 @@ class MpoPaperAhrs(MpoAhrs):
 def mpo_reference_run(log, params: MpoParams | None = None) -> np.ndarray:
     """The batch run written as a plain Python loop over the uncompiled step and schedule
     (``.py_func``), re-deciding the gain before every sample; the tests compare the compiled
-    chunked kernel against it (same quaternions to rounding)."""
+    chunked kernel against it (same quaternions to rounding).  The functions the step calls
+    are still the compiled ones: the run with no compiled code at all is
+    ``tests/_nojit_kernels.py`` (``NUMBA_DISABLE_JIT=1``)."""
     est = MpoAhrs(params)
     used, _, arrays = est._start(log, None)
     t, gyr, acc, mag, mag_hi, gps, gps_hi, sat = arrays
