@@ -488,3 +488,22 @@ def test_generic_csv_rate_instead_of_time(tmp_path):
     log = read_log(p, format="generic-csv", columns={"gyr": ["gx", "gy", "gz"], "acc": ["ax", "ay", "az"]},
                    units={"gyr": "rad/s", "acc": "m/s^2"}, frame="NWU", rate_hz=50.0)
     np.testing.assert_allclose(log.imu.t, np.arange(20) / 50.0, rtol=1e-15)
+
+
+def test_an_empty_field_past_the_last_column_is_read_and_said(tmp_path):
+    """One line with a stray trailing delimiter shifts nothing: read, and said in a note
+    (a trailing delimiter on every line, header included, is the tolerated layout)."""
+    from mponav.io._util import read_numeric_csv
+
+    f = tmp_path / "x.csv"
+    f.write_text("t,a\n0,1\n1,2,\n2,3\n")
+    notes = []
+    names, data = read_numeric_csv(f, notes=notes)
+    assert names == ["t", "a"] and data.tolist() == [[0, 1], [1, 2], [2, 3]]
+    assert notes == ["x.csv: 1 line with empty fields after the last column (first: line 3), ignored"]
+    f.write_text("t,a,\n0,1,\n1,2,\n")
+    notes = []
+    assert read_numeric_csv(f, notes=notes)[1].tolist() == [[0, 1], [1, 2]] and notes == []
+    f.write_text("t,a\n0,1\n1,2,5\n")
+    with pytest.raises(Exception, match="line 3 has 3 fields but the header has 2"):
+        read_numeric_csv(f, notes=[])

@@ -804,6 +804,7 @@ def _cmd_convert(args, ui: Ui) -> int:
     from mponav.io import write_native
 
     log = _read_log(args.input, args.format, args.opt)
+    ui.info(_describe_log(log, args.input))  # what was read: samples, rate, streams
     _print_reader_notes(log, ui)  # said here too, not only in the written meta.json
     out = write_native(log, args.output, overwrite=args.overwrite)
     ui.info(f"wrote {out or args.output}")

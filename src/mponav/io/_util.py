@@ -123,6 +123,7 @@ def read_numeric_csv(path, delimiter: str = ",", *, notes: list | None = None) -
     # Slow path: find the exact problem (or parse empty fields as NaN).
     rows = []
     last_cut = 0
+    extra_empty: list[int] = []
     with open(path, encoding="utf-8-sig", errors="replace") as fh:
         for lineno, line in enumerate(fh, start=1):
             if lineno <= h_index + 1:
@@ -143,6 +144,8 @@ def read_numeric_csv(path, delimiter: str = ",", *, notes: list | None = None) -
                 )
             if any(f.strip() for f in fields[n:]):
                 raise LogFormatError(path, f"line {lineno} has {len(fields)} fields but the header has {n}")
+            if len(fields) > n + n_trailing:  # empty fields past the header's: nothing shifts
+                extra_empty.append(lineno)
             row = []
             for j in range(n):
                 f = fields[j].strip()
@@ -157,6 +160,10 @@ def read_numeric_csv(path, delimiter: str = ",", *, notes: list | None = None) -
                     ) from None
             rows.append(row)
             last_cut = lineno if cut else 0
+    if extra_empty and notes is not None:
+        k = len(extra_empty)
+        notes.append(f"{path.name}: {k} line{'s' if k > 1 else ''} with empty fields after the "
+                     f"last column (first: line {extra_empty[0]}), ignored")
     if last_cut:
         _cut_last_row(path, last_cut, notes)
         rows.pop()
