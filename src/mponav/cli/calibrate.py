@@ -32,10 +32,10 @@ note; when even those are not determined the log is refused.
 round with the vehicle (the reference headings cover at least twice its arc and it covers
 less than 180°: hard iron larger than the horizontal field, where no function of the
 measured heading corrects it), a hard-iron offset is fitted to the log's readings (no
-reference; on the readings of the heading pairs, planar unless ``--mode full``) and removed first, and eq. 8 is fitted to the
-centred headings; the file carries the offset (``coefficients.hard_iron_offset``) and
-``run --mag-cal`` applies both.  ``yes`` always does this, ``no`` never (the paper's fit
-on the raw heading alone).
+reference; on the readings of the heading pairs, planar unless ``--mode full``) and
+removed first, and eq. 8 is fitted to the centred headings; the file carries the offset
+(``coefficients.hard_iron_offset``) and ``run --mag-cal`` applies both. ``yes`` always
+does this, ``no`` never (the paper's fit on the raw heading alone).
 
 The fit quality goes to stdout; a fit the data do not support is refused with the reason
 (exit status 2) and no file is written: the library's guards (too few samples, heading or

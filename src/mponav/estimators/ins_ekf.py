@@ -7,13 +7,13 @@ Process and measurement models from :mod:`mponav.models.ins`, mechanisation from
 Kalman algebra (:mod:`mponav.estimators.kalman`, shared with the AHRS EKF): at every IMU
 sample ``P ← Φ P Φᵀ + Q dt`` with ``Φ = I + F dt`` (F from the current estimate and the
 step's specific force); Joseph-form updates with a hard χ² gate (a measurement whose
-normalised innovation squared exceeds the gate is not used, and counted).  While the
+normalised innovation squared exceeds the gate is not used, and counted). While the
 heading is still unknown (no magnetometer, the course not yet found to be a heading) the
-yaw row of every gain is zeroed, so that GPS velocity does not drag an arbitrary yaw through a linearisation that
-does not hold; and while the vehicle moves meanwhile (GPS speed ≥ ``FREEZE_MOVING_M_S``)
-the tilt and bias rows too, since the residual then comes from the acceleration turned by
-the unknown heading.  When the yaw is then set from the course, position, velocity and the
-tilt variance start again from that fix.
+yaw row of every gain is zeroed, so that GPS velocity does not drag an arbitrary yaw
+through a linearisation that does not hold; and while the vehicle moves meanwhile (GPS
+speed ≥ ``FREEZE_MOVING_M_S``) the tilt and bias rows too, since the residual then comes
+from the acceleration turned by the unknown heading. When the yaw is then set from the
+course, position, velocity and the tilt variance start again from that fix.
 The GPS course heading (``course_aid``, :mod:`mponav.estimators.ins_core`) is a scalar
 update after the velocity of each fix while moving and while the course test
 (``course_check``) finds the vehicle moving along its body x axis.
