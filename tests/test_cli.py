@@ -576,8 +576,8 @@ def test_help_lists_the_formats_and_the_methods(capsys):
 
 def test_run_of_an_ins_that_never_aligns_is_an_error_not_rows_of_nan(capsys, tmp_path):
     """A moving car whose GPS fixes but the first are implausible (altitude 1000x, dropped by
-    the reader): no fix after the alignment time, so the INS cannot align; exit 2 and no
-    file, not rows of NaN."""
+    the reader): no fix after the alignment time, so the INS cannot align; exit 2 with the
+    reason, not a file of NaN rows (run) or a misleading "no overlap" (compare)."""
     from mponav.io import write_native
     from mponav.sim import simulate
 
@@ -592,4 +592,8 @@ def test_run_of_an_ins_that_never_aligns_is_an_error_not_rows_of_nan(capsys, tmp
     out = tmp_path / "est.csv"
     code, _, err = run_cli(capsys, "run", d, "-m", "ins-ekf", "-o", out)
     assert code == 2 and not out.exists()
+    assert "ins-ekf gave no estimate (never aligned" in one_line_error(err) and str(d) in err
+    # compare says the same, not that the estimate and the reference do not overlap
+    code, _, err = run_cli(capsys, "compare", d, "--methods", "ekf,ins-ekf")
+    assert code == 2
     assert "ins-ekf gave no estimate (never aligned" in one_line_error(err) and str(d) in err

@@ -215,11 +215,12 @@ def _print_reader_notes(log, ui: Ui) -> list[str]:
 
 
 def _run_one(name: str, estimator, log, ui: Ui, mag_cal, printed: list[str],
-             own_notes: list[str] | None = None):
+             own_notes: list[str] | None = None, *, label: str = ""):
     """Run one estimator with a progress bar; print its own notes not already said.  With
     ``own_notes``: every note of this run goes there too (its estimator notes and the
     warnings caught while it ran, each once, also those already said for the log or
-    another method)."""
+    another method).  A run without a single finite attitude (an INS that never aligned)
+    is an error naming ``label`` (the log) and why, not a file or table of NaN."""
     bar = ui.progress(name, len(log.imu))
     t0 = time.perf_counter()
     try:
@@ -240,6 +241,11 @@ def _run_one(name: str, estimator, log, ui: Ui, mag_cal, printed: list[str],
     printed.extend(own)
     if own_notes is not None:
         own_notes.extend(n for n in dict.fromkeys(mine + caught_notes) if n not in own_notes)
+    import numpy as np
+
+    if not np.isfinite(est.q_wxyz).any():
+        why = next((n for n in mine if "never aligned" in n), "every estimate is NaN")
+        raise MissingStreamError(f"{label}: {name} gave no estimate ({why})")
     return est
 
 
@@ -418,7 +424,8 @@ def _compare(log, log_label: str, estimators: dict, ui: Ui, *, mag_cal=None, ski
     results, estimates = {}, []
     method_notes: dict[str, list[str]] = {name: [] for name in estimators}
     for name, estimator in estimators.items():
-        est = _run_one(name, estimator, log, ui, mag_cal, notes, method_notes[name])
+        est = _run_one(name, estimator, log, ui, mag_cal, notes, method_notes[name],
+                       label=log_label)
         estimates.append(est)
         results[name] = attitude_metrics(est, log.reference, skip_s=skip_s)
     ui.result(comparison_table(results, title=title or f"{log_label} ({len(log.imu)} IMU samples)"))
@@ -693,14 +700,8 @@ def _cmd_run(args, ui: Ui) -> int:
     sel = _select_params(args, [args.method], ui, log)
     estimators = _make_estimators([args.method], sel.params)
     notes = _print_log_notes(log, ui)
-    est = _run_one(args.method, estimators[args.method], log, ui, mag_cal, notes)
-    import numpy as np
-
-    if not np.isfinite(est.q_wxyz).any():  # rows of NaN are no result
-        why = next((str(n) for n in est.info.get("notes", []) if "never aligned" in str(n)),
-                   "every estimate is NaN")
-        raise MissingStreamError(f"{args.log}: {args.method} gave no estimate ({why}); "
-                                 "nothing written")
+    est = _run_one(args.method, estimators[args.method], log, ui, mag_cal, notes,
+                   label=str(args.log))
     if fmt == "csv":
         path, out_notes = _write_estimate_csv(est, args.out, log=log,
                                               estimator=estimators[args.method], extras=args.extra)
