@@ -11,9 +11,9 @@ Layout (version 1)::
      "created_by": "mponav <version>"}
 
 coefficients: harmonic ``{"A", "B", "C", "D", "E"}`` (rad), and ``"hard_iron_offset": [3]``
-(in ``units.mag``) when the readings are centred before their heading is taken (its quality block holds
-``n_terms``, 5 or 3 for the fallback fit of A, B, C with D = E = 0, and the fit's ``notes``;
-files without them are 5-term fits); ellipsoid ``{"offset": [3],
+(in ``units.mag``) when the readings are centred before their heading is taken (its quality
+block holds ``n_terms``, 5 or 3 for the fallback fit of A, B, C with D = E = 0, and the
+fit's ``notes``; files without them are 5-term fits); ellipsoid ``{"offset": [3],
 "W": [[3]x3], "field_strength", "plane_normal": [3] | null}``; hard-iron ``{"offset": [3],
 "radius", "plane_normal": [3] | null}``.  Offsets and field strengths are in ``units.mag``.
 Every problem on reading raises :class:`CalibrationFileError` naming the file.
