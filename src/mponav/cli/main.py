@@ -40,6 +40,7 @@ import json
 import math
 import sys
 import time
+import types
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -328,19 +329,10 @@ def _heading_north(est, estimator=None, log=None) -> tuple[float, str]:
     return -1.0, "no absolute reference: it is relative to the start (no magnetometer, no GPS course)"
 
 
-def _write_estimate_csv(est, path, *, log=None, estimator=None, extras=()) -> tuple[Path, list[str]]:
-    """The output CSV of ``mponav run``; returns ``(path, notes)``.
-
-    Columns, units in the names: ``t_s,roll_deg,pitch_deg,yaw_deg,qw,qx,qy,qz`` (z-y-x Euler
-    angles and the quaternion body→NED, ``qw >= 0``), for an INS then
-    ``lat_deg,lon_deg,alt_m,vn_mps,ve_mps,vd_mps`` (the old columns, in the old order), then
-    ``heading_true`` (1: the yaw is from true north, 0: from magnetic north, -1: no absolute
-    heading; :func:`_heading_north`), then with ``extras`` ``bias``: ``bg_x_dps..`` (gyro
-    bias, deg/s) and for an INS ``ba_x_mps2..`` (accelerometer bias), ``std``: the square
-    roots of ``extra["P_diag"]`` (:data:`_STD_COLUMNS`: ``att_n/e/d_std_deg`` is the attitude
-    error about north/east/down, the yaw's is about ``att_d``).  One row per input IMU row:
-    the rows the reader dropped (``log.meta["imu_dropped_t"]``) are NaN rows at their times.
-    """
+def _estimate_rows(est, *, log=None, estimator=None, extras=(), north=None):
+    """``(names, data, formats, notes)`` of the output CSV of ``mponav run`` (see
+    :func:`_write_estimate_csv`); ``north``: the ``(flag, words)`` of
+    :func:`_heading_north`, when already known (a log run slice by slice)."""
     import numpy as np
 
     from mponav.rotation import q_canonical
@@ -358,7 +350,7 @@ def _write_estimate_csv(est, path, *, log=None, estimator=None, extras=()) -> tu
         cols += [("lat_deg", np.degrees(x["lat"]), "%.9f"), ("lon_deg", np.degrees(x["lon"]), "%.9f"),
                  ("alt_m", np.asarray(x["alt"], dtype=float), "%.3f")]
         cols += [(n, v[:, i], "%.4f") for i, n in enumerate(("vn_mps", "ve_mps", "vd_mps"))]
-    flag, words = _heading_north(est, estimator, log)
+    flag, words = north if north is not None else _heading_north(est, estimator, log)
     cols.append(("heading_true", np.full(len(t), flag), "%.0f"))
     notes.append(f"heading_true = {flag:.0f}: the yaw is {'' if flag < 0 else 'from '}{words}")
     if "bias" in extras:
@@ -391,11 +383,29 @@ def _write_estimate_csv(est, path, *, log=None, estimator=None, extras=()) -> tu
         notes.append(f"{len(dropped)} {'rows are' if len(dropped) != 1 else 'row is'} NaN: the "
                      "reader dropped their IMU input (non-finite, "
                      "duplicated or implausible values); one row per input IMU row")
+    return [n for n, _, _ in cols], data, [f for _, _, f in cols], notes
+
+
+def _write_estimate_csv(est, path, *, log=None, estimator=None, extras=()) -> tuple[Path, list[str]]:
+    """The output CSV of ``mponav run``; returns ``(path, notes)``.
+
+    Columns, units in the names: ``t_s,roll_deg,pitch_deg,yaw_deg,qw,qx,qy,qz`` (z-y-x Euler
+    angles and the quaternion body→NED, ``qw >= 0``), for an INS then
+    ``lat_deg,lon_deg,alt_m,vn_mps,ve_mps,vd_mps`` (the old columns, in the old order), then
+    ``heading_true`` (1: the yaw is from true north, 0: from magnetic north, -1: no absolute
+    heading; :func:`_heading_north`), then with ``extras`` ``bias``: ``bg_x_dps..`` (gyro
+    bias, deg/s) and for an INS ``ba_x_mps2..`` (accelerometer bias), ``std``: the square
+    roots of ``extra["P_diag"]`` (:data:`_STD_COLUMNS`: ``att_n/e/d_std_deg`` is the attitude
+    error about north/east/down, the yaw's is about ``att_d``).  One row per input IMU row:
+    the rows the reader dropped (``log.meta["imu_dropped_t"]``) are NaN rows at their times.
+    """
+    import numpy as np
+
+    names, data, fmts, notes = _estimate_rows(est, log=log, estimator=estimator, extras=extras)
     path = Path(path)
     if path.parent != Path(""):
         path.parent.mkdir(parents=True, exist_ok=True)
-    np.savetxt(path, data, delimiter=",", header=",".join(n for n, _, _ in cols), comments="",
-               fmt=[f for _, _, f in cols])
+    np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt=fmts)
     return path, notes
 
 
@@ -493,6 +503,16 @@ def _nonneg_float(text: str) -> float:
     if not (x >= 0 and x != float("inf")):
         raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
     return x
+
+
+def _nonneg_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text!r}")
+    return v
 
 
 def _pos_float(text: str) -> float:
@@ -682,10 +702,150 @@ def _add_run(p):
     p.add_argument("--extra", type=_extras_list, default=[], metavar="bias,std",
                    help="optional CSV columns: bias (gyro, and for an INS accelerometer, bias) "
                         "and std (standard deviations from the filter covariance)")
+    p.add_argument("--chunk-rows", type=_nonneg_int, default=CHUNK_ROWS, metavar="N",
+                   help=f"a native log of more IMU rows than N is read, estimated and written N "
+                        f"rows at a time, in memory that does not grow with the log (default "
+                        f"{CHUNK_ROWS}; 0: always whole); the settings are those of the first "
+                        "slice")
     _add_format(p)
     _add_mag_cal(p)
     _add_params(p)
     _add_where(p)
+
+
+#: ``mponav run``: a native log of more IMU rows than this is read, estimated and written
+#: this many rows at a time (``--chunk-rows``): about 28 MB of float64 IMU data per slice, 1.4 h at
+#: 100 Hz; a slice's peak memory, not the log's length, sets the run's
+CHUNK_ROWS = 500_000
+#: the fewest bytes an imu.csv row can take ("t,g,g,g,a,a,a\n"): a file smaller than this
+#: many bytes per row of ``--chunk-rows`` is not counted through
+_MIN_ROW_BYTES = 14
+
+
+def _csv_rows(path: Path, limit: int) -> int:
+    """The lines of ``path`` when it may have more than ``limit`` rows, else 0."""
+    size = path.stat().st_size
+    if size <= limit * _MIN_ROW_BYTES:
+        return 0
+    n = 0
+    with open(path, "rb") as fh:
+        while block := fh.read(1 << 22):
+            n += block.count(b"\n")
+    return n
+
+
+def _chunked_rows(args, fmt: str) -> int:
+    """The IMU rows (about: the lines of imu.csv) when ``mponav run`` reads this log slice by
+    slice, else 0: a native log of more rows than ``--chunk-rows``, written as CSV, by a
+    method that runs slice by slice."""
+    from mponav.estimators.chunked import CHUNKED_METHODS
+    from mponav.io.native import looks_native
+
+    if (args.chunk_rows <= 0 or fmt != "csv" or args.opt or args.format not in (None, "native")
+            or args.method not in CHUNKED_METHODS or not looks_native(args.log)):
+        return 0
+    p = Path(args.log)
+    rows = _csv_rows(p if p.is_file() else p / "imu.csv", args.chunk_rows)
+    return rows if rows > args.chunk_rows else 0
+
+
+def _return_freed_memory() -> None:
+    """Have glibc give every large block back to the system when it is freed.  By default
+    it raises its mmap threshold to the largest block freed so far, after which a slice's
+    arrays come from the heap, whose fragments keep the resident memory growing with the
+    number of slices (24 h car log: 935 MiB against 610 MiB with a fixed 1 MiB threshold).
+    Elsewhere than glibc this does nothing."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        libc.mallopt(-3, 1 << 20)  # M_MMAP_THRESHOLD (malloc.h): fixed, 1 MiB
+    except (OSError, AttributeError):
+        pass
+
+
+def _run_chunked(args, ui: Ui, total_rows: int) -> int:
+    """``mponav run`` on a long native log, slice by slice (:mod:`mponav.estimators.chunked`):
+    the output written as each slice is estimated."""
+    import itertools
+
+    import numpy as np
+
+    from mponav.estimators.chunked import ChunkedRun
+    from mponav.io.native import NativeSlices
+
+    _current_log[:] = [str(args.log)]
+    if args.mag_cal == "online-harmonic":
+        raise ConfigError("--mag-cal online-harmonic fits over the whole log: give --chunk-rows 0 "
+                          "to read it whole (memory grows with the log)")
+    _return_freed_memory()
+    slices = NativeSlices(args.log, args.chunk_rows)
+    _apply_where(args, slices)
+    it = iter(slices)
+    first = next(it)
+    mag_cal = _load_mag_cal(args.mag_cal, first, ui)
+    ui.info(f"log {args.log}: about {total_rows - 1} IMU rows, read, estimated and written "
+            f"{args.chunk_rows} rows at a time (--chunk-rows); settings from the first slice "
+            f"(t={first.imu.t[0]:.3f}..{first.imu.t[-1]:.3f} s)")
+    sel = _select_params(args, [args.method], ui, first)
+    estimator = _make_estimators([args.method], sel.params)[args.method]
+    printed = _print_log_notes(first, ui)
+    bar = ui.progress(args.method, total_rows - 1)
+    run = ChunkedRun(estimator, itertools.chain([first], it), mag_cal=mag_cal, progress=bar,
+                     total_rows=total_rows - 1,
+                     tail_gps=lambda: (slices.leftover.get("gps") or (None,))[0])
+    path = Path(args.out)
+    if path.parent != Path(""):
+        path.parent.mkdir(parents=True, exist_ok=True)
+    rows, finite, out_notes, north = 0, False, [], None
+    try:
+        with warnings.catch_warnings(record=True) as caught, open(path, "w", encoding="utf-8") as fh:
+            warnings.simplefilter("always")
+            for est, log in run:
+                if north is None:  # settled by the first slice: one flag for the whole file
+                    est.info["notes"] = list(run.notes)
+                    north = _heading_north(est, estimator, log)
+                names, data, fmts, notes = _estimate_rows(est, log=log, estimator=estimator,
+                                                          extras=args.extra, north=north)
+                if rows == 0:
+                    fh.write(",".join(names) + "\n")
+                np.savetxt(fh, data, delimiter=",", fmt=fmts)
+                rows += len(data)
+                finite = finite or bool(np.isfinite(est.q_wxyz).any())
+                out_notes += [n for n in notes if n not in out_notes]
+    except BaseException:
+        path.unlink(missing_ok=True)  # no half-written output left behind
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+    from mponav.evaluation.report import skipped_notes
+
+    # what the slices said that the first did not: the samples skipped in all, then notes
+    skipped = skipped_notes(types.SimpleNamespace(meta={"skipped_samples": slices.counts.get(
+        "skipped_samples", {})}))
+    later = [n for n in slices.notes if n not in first.meta.get("notes", [])]
+    for n in [n for n in skipped if n not in printed] + _new_notes(later, printed + skipped):
+        ui.note(n)
+        printed.append(n)
+    own = _new_notes(run.notes, printed) + _warning_notes(caught)
+    for n in own:
+        ui.note(f"{args.method}: {n}")
+    if not finite:
+        path.unlink(missing_ok=True)
+        why = next((n for n in run.notes if "never aligned" in n), "every estimate is NaN")
+        raise MissingStreamError(f"{args.log}: {args.method} gave no estimate ({why})")
+    for n in out_notes:
+        if "NaN: the reader dropped" not in n:
+            ui.note(n)
+    if slices.nan_rows:
+        k = slices.nan_rows
+        ui.note(f"{k} {'rows are' if k != 1 else 'row is'} NaN: the reader dropped their IMU "
+                "input (non-finite, duplicated or implausible values); one row per input IMU row")
+    ui.info(f"wrote {path}: {rows} rows in {run.n_slices} slices, {args.method} ran in "
+            f"{run.runtime_s:.2f} s")
+    return 0
 
 
 def _cmd_run(args, ui: Ui) -> int:
@@ -693,6 +853,9 @@ def _cmd_run(args, ui: Ui) -> int:
     fmt = args.out_format or _out_format(args.out)
     if fmt != "csv" and args.extra:
         raise ConfigError(f"--extra is for the CSV output, not --out-format {fmt}")
+    total = _chunked_rows(args, fmt)
+    if total:
+        return _run_chunked(args, ui, total)
     log = _read_log(args.log, args.format, args.opt)
     _apply_where(args, log)
     mag_cal = _load_mag_cal(args.mag_cal, log, ui)

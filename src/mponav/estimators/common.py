@@ -7,7 +7,7 @@ from datetime import date, datetime
 
 import numpy as np
 
-from mponav.errors import MissingStreamError
+from mponav.errors import ConfigError, MissingStreamError
 
 __all__ = [
     "apply_mag_cal",
@@ -15,6 +15,7 @@ __all__ = [
     "calibrated_mag_sigma",
     "imu_saturation",
     "prepare_run",
+    "prepare_segment",
     "progress_chunks",
     "resolve_declination",
     "saturation_mask",
@@ -57,7 +58,6 @@ def _meta_location(meta):
     loc = meta.get("location")
     if loc is None:
         return None
-    from mponav.errors import ConfigError
 
     try:
         lat, lon = float(loc["lat_deg"]), float(loc["lon_deg"])
@@ -145,15 +145,39 @@ def prepare_run(params, log, mag_cal=None):
         params, tol_note = heading_cal_tolerances(params, mag_cal)
         if tol_note:
             notes.append(tol_note)
-    if getattr(params, "gyro_range_rad_s", None) is not None:  # the AHRS (not the INS)
-        sat = imu_saturation(log, params)
-        if sat["gyr_mask"].any() or sat["acc_mask"].any():
-            import copy
+    log, sat_notes = _attach_saturation(params, log)
+    return params, notes + sat_notes, log
 
-            notes += saturation_notes(sat)
-            log = copy.copy(log)
-            log.imu_saturation = saturation_array(log, sat)
-    return params, notes, log
+
+def prepare_segment(params, log, mag_cal=None):
+    """``(log, notes)``: what :func:`prepare_run` does to the samples of a log, for the next
+    time slice of a long log read in chunks (:mod:`mponav.io.chunks`), with the parameters
+    its first slice settled (``params`` as :func:`prepare_run` returned them): ``mag_cal``
+    applied to the magnetometer and the saturated IMU samples found (in this slice, from its
+    own extremes when no range is given)."""
+    notes: list[str] = []
+    if mag_cal is not None:
+        if isinstance(mag_cal, str):
+            raise ConfigError(f"--mag-cal {mag_cal} fits the calibration over the whole log: "
+                              "it cannot run on a log read in chunks")
+        log, _ = apply_mag_cal(log, mag_cal, declination_rad=params.declination_rad)
+    log, sat_notes = _attach_saturation(params, log)
+    return log, notes + sat_notes
+
+
+def _attach_saturation(params, log):
+    """``(log, notes)``: a copy of ``log`` carrying ``imu_saturation`` when any IMU sample is
+    saturated (the AHRS parameters only: the INS has no saturation handling)."""
+    if getattr(params, "gyro_range_rad_s", None) is None:
+        return log, []
+    sat = imu_saturation(log, params)
+    if not (sat["gyr_mask"].any() or sat["acc_mask"].any()):
+        return log, []
+    import copy
+
+    log = copy.copy(log)
+    log.imu_saturation = saturation_array(log, sat)
+    return log, saturation_notes(sat)
 
 
 # ---- sensor saturation -------------------------------------------------------------------
@@ -360,7 +384,6 @@ def apply_mag_cal(log, mag_cal, *, declination_rad: float = float("nan")):
     resolved from the log as the estimators do)."""
     from mponav.calibration import HarmonicCalibration, apply_to_mag
     from mponav.calibration.apply import apply_harmonic_to_log, online_harmonic_log
-    from mponav.errors import ConfigError
     from mponav.log import MagStream
 
     if log.mag is None:

@@ -256,27 +256,45 @@ class EkfAhrs(KalmanState):
         return self.state[core.S_Q : core.S_Q + 4].copy()
 
     def run(self, log, *, progress=False, mag_cal=None) -> Estimate:
+        notes, log = self.begin(log, mag_cal)
+        est = self.advance(log, progress=progress)
+        est.info["notes"] = notes + self.end_notes(log)
+        return est
+
+    # ``run`` in three parts, so that a long log can be run one time slice at a time
+    # (:func:`mponav.estimators.chunked.run_chunked`): the same kernel over the same state.
+    def begin(self, log, mag_cal=None):
+        """Settle the parameters for ``log`` (:func:`prepare_run`) and start from a fresh
+        state; returns ``(notes, the prepared log)``."""
         params, notes, log = prepare_run(self.params, log, mag_cal)
         self.params_used = params
-        p = params.to_array()
+        self._p = params.to_array()
+        self.state, self.P = core.new_state(), np.zeros((6, 6))
+        return notes, log
+
+    def advance(self, log, *, first: int = 0, progress=False) -> Estimate:
+        """The kernel over the IMU samples ``first:`` of a prepared log, from the state the
+        previous call left (sample ``first - 1`` is the last one already run: its
+        measurement indices say where the new ones start)."""
         arrays = core.stream_arrays(log)
         t = arrays[0]
         n = len(t)
         q_out, b_out, pd_out = np.empty((n, 4)), np.empty((n, 3)), np.empty((n, 6))
-        s, P = core.new_state(), np.zeros((6, 6))
+        s, P, p = self.state, self.P, self._p
         t0 = time.perf_counter()
-        for k0, k1 in progress_chunks(n, progress, desc="ekf"):
-            ekf_run_kernel(s, P, p, *arrays, k0, k1, q_out, b_out, pd_out)
+        for k0, k1 in progress_chunks(n - first, progress, desc="ekf"):
+            ekf_run_kernel(s, P, p, *arrays, first + k0, first + k1, q_out, b_out, pd_out)
         runtime = time.perf_counter() - t0
-        self.state, self.P, self._p = s, P, p
-        cn = core.course_note(s, p, log)
-        if cn:
-            notes = [*notes, cn]
         return Estimate(
-            "ekf", t, q_out, runtime,
-            extra={"gyro_bias_b": b_out, "P_diag": pd_out},
-            info={"notes": notes, "counts": core.counters(s)},
+            "ekf", t[first:], q_out[first:], runtime,
+            extra={"gyro_bias_b": b_out[first:], "P_diag": pd_out[first:]},
+            info={"counts": core.counters(s)},
         )
+
+    def end_notes(self, log) -> list[str]:
+        """What the whole run says at its end (``log``: its GPS and duration)."""
+        cn = core.course_note(self.state, self._p, log)
+        return [cn] if cn else []
 
 
 def _step_saturation(params, gyr_b, acc_b) -> np.ndarray:

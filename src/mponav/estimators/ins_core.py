@@ -807,15 +807,49 @@ def rejection_notes(rejected: dict) -> list[str]:
     return [f"{v} {text.get(k, k)} ({k})" for k, v in rejected.items() if v]
 
 
-def alignment_note(t, q_out) -> list[str]:
-    """Say how many leading samples have no estimate (NaN) because the filter was still
-    aligning (levelling, waiting for a GPS fix)."""
+def unaligned_lead(t, q_out) -> tuple[int, float]:
+    """``(k, seconds)``: the leading samples without an estimate (NaN) and the time from the
+    first sample to the first estimate; ``(0, 0.0)`` when the first sample has one or none
+    has (that is "never aligned")."""
     ok = np.isfinite(q_out[:, 0])
     if not ok.any() or ok[0]:
-        return []
+        return 0, 0.0
     k = int(np.argmax(ok))
-    return [f"the first {k} samples ({t[k] - t[0]:.2f} s) have no estimate (NaN): "
+    return k, float(t[k] - t[0])
+
+
+def alignment_text(k: int, seconds: float) -> list[str]:
+    """Say how many leading samples have no estimate (NaN) because the filter was still
+    aligning (levelling, waiting for a GPS fix)."""
+    if k <= 0:
+        return []
+    return [f"the first {k} samples ({seconds:.2f} s) have no estimate (NaN): "
             "alignment (levelling and the first GPS fix)"]
+
+
+def alignment_note(t, q_out) -> list[str]:
+    """:func:`alignment_text` of a whole run's output."""
+    return alignment_text(*unaligned_lead(t, q_out))
+
+def all_rejections(s, screened: dict) -> dict:
+    """The GPS fixes refused: the screening counts (:func:`screen_gps`) and the kernel's
+    own (counted in the state ``s``)."""
+    return {**screened, **kernel_rejections(s)}
+
+
+def end_notes(s, p, log, rejected: dict, n_unaligned: int = 0, unaligned_s: float = 0.0
+              ) -> list[str]:
+    """What a whole INS run says at its end: the leading samples without an estimate
+    (``n_unaligned`` over ``unaligned_s`` seconds), the GPS fixes refused (``rejected``,
+    :func:`all_rejections`), no alignment at all, the course aid.  ``log``: its GPS and
+    duration."""
+    notes = alignment_text(n_unaligned, unaligned_s) + rejection_notes(rejected)
+    if s[S_INIT] == 0.0:
+        notes.append("never aligned: no usable GPS fix after the alignment time")
+    cn = course_note(s, p, log)
+    if cn:
+        notes.append(cn)
+    return notes
 
 
 def counters(s) -> dict:

@@ -293,10 +293,29 @@ class InsEkf(KalmanState):
         return self.state[core.S_NAV : core.S_NAV + 10].copy()
 
     def run(self, log, *, progress=False, mag_cal=None) -> Estimate:
+        notes, log = self.begin(log, mag_cal)
+        est = self.advance(log, progress=progress)
+        est.info["rejected"] = self.rejected(est.info.pop("screened"))
+        est.info["notes"] = notes + self.end_notes(log, est.info["rejected"],
+                                                   *core.unaligned_lead(est.t, est.q_wxyz))
+        return est
+
+    # ``run`` in three parts, so that a long log can be run one time slice at a time
+    # (:func:`mponav.estimators.chunked.run_chunked`): the same kernel over the same state.
+    def begin(self, log, mag_cal=None):
+        """Check ``log``, settle the parameters for it (:func:`prepare_run`) and start from a
+        fresh state; returns ``(notes, the prepared log)``."""
         core.check_log(log)
         params, notes, log = prepare_run(self.params, log, mag_cal)
         self.params_used = params
-        p = params.to_array()
+        self._p = params.to_array()
+        self.state, self.P = core.new_state(), np.zeros((15, 15))
+        return notes, log
+
+    def advance(self, log, *, first: int = 0, progress=False) -> Estimate:
+        """The kernel over the IMU samples ``first:`` of a prepared log, from the state the
+        previous call left (sample ``first - 1`` is the last one already run).  ``info``
+        has the GPS screening counts of this log's fixes (``screened``)."""
         arrays, rejected = core.stream_arrays(log)
         t, gps = arrays[0], arrays[5]
         n, G = len(t), len(gps)
@@ -305,21 +324,23 @@ class InsEkf(KalmanState):
         nis = np.full((G, 2), np.nan)
         gP = np.full((G, 15, 15), np.nan)
         gk = np.full(G, -1, dtype=np.int64)
-        s, P = core.new_state(), np.zeros((15, 15))
+        s, P, p = self.state, self.P, self._p
         t0 = time.perf_counter()
-        for k0, k1 in progress_chunks(n, progress, desc=self.name):
-            ins_ekf_kernel(s, P, p, *arrays, k0, k1, out["q"], out["nav"], out["bg"], out["ba"],
-                           pd, nis, gP, gk)
+        for k0, k1 in progress_chunks(n - first, progress, desc=self.name):
+            ins_ekf_kernel(s, P, p, *arrays, first + k0, first + k1, out["q"], out["nav"],
+                           out["bg"], out["ba"], pd, nis, gP, gk)
         runtime = time.perf_counter() - t0
-        self.state, self.P, self._p = s, P, p
-        rejected.update(core.kernel_rejections(s))
-        notes = notes + core.alignment_note(t, out["q"]) + core.rejection_notes(rejected)
-        if s[core.S_INIT] == 0.0:
-            notes.append("never aligned: no usable GPS fix after the alignment time")
-        cn = core.course_note(s, p, log)
-        if cn:
-            notes.append(cn)
-        extra = core.estimate_extra(out)
-        extra.update(P_diag=pd, gps_t=gps[:, 0].copy(), gps_nis=nis, gps_P=gP, gps_k=gk)
-        return Estimate(self.name, t, out["q"], runtime, extra=extra,
-                        info={"notes": notes, "counts": core.counters(s), "rejected": rejected})
+        extra = core.estimate_extra({k: v[first:] for k, v in out.items()})
+        extra.update(P_diag=pd[first:], gps_t=gps[:, 0].copy(), gps_nis=nis, gps_P=gP,
+                     gps_k=np.where(gk >= 0, gk - first, gk))
+        return Estimate(self.name, t[first:], out["q"][first:], runtime, extra=extra,
+                        info={"counts": core.counters(s), "screened": rejected})
+
+    def rejected(self, screened: dict) -> dict:
+        """:func:`mponav.estimators.ins_core.all_rejections` of this run."""
+        return core.all_rejections(self.state, screened)
+
+    def end_notes(self, log, rejected: dict, n_unaligned: int = 0, unaligned_s: float = 0.0
+                  ) -> list[str]:
+        """:func:`mponav.estimators.ins_core.end_notes` of this run."""
+        return core.end_notes(self.state, self._p, log, rejected, n_unaligned, unaligned_s)

@@ -613,40 +613,62 @@ class InsMpo:
         return self.state[core.S_NAV : core.S_NAV + 10].copy()
 
     def run(self, log, *, progress=False, mag_cal=None) -> Estimate:
+        notes, log = self.begin(log, mag_cal)
+        est = self.advance(log, progress=progress)
+        est.info["rejected"] = self.rejected(est.info.pop("screened"))
+        est.info["notes"] = notes + self.end_notes(log, est.info["rejected"],
+                                                   *core.unaligned_lead(est.t, est.q_wxyz))
+        return est
+
+    # ``run`` in three parts, so that a long log can be run one time slice at a time
+    # (:func:`mponav.estimators.chunked.run_chunked`): the same kernel over the same state.
+    def begin(self, log, mag_cal=None):
+        """Check ``log``, settle the parameters for it (:func:`prepare_run`; the nominal GPS
+        interval from its screened fixes) and start from a fresh state; returns ``(notes,
+        the prepared log)``."""
         core.check_log(log)
         ins, notes, log = prepare_run(self.params.ins, log, mag_cal)
         params = self.params.replace(ins=ins)
         self.params_used = params
-        arrays, rejected = core.stream_arrays(log)
-        t, gps = arrays[0], arrays[5]
-        n = len(t)
+        gps = core.stream_arrays(log)[0][5]
         gps_dt = float(np.median(np.diff(gps[:, 0]))) if len(gps) > 1 else 1.0
         saved = self.params
         self.params = params
         self.reset(gps_dt_s=gps_dt, has_mag=log.mag is not None and len(log.mag) > 0)
         self.params = saved
+        return notes, log
+
+    def advance(self, log, *, first: int = 0, progress=False) -> Estimate:
+        """The kernel over the IMU samples ``first:`` of a prepared log, from the state and
+        gain the previous call left (sample ``first - 1`` is the last one already run).
+        ``info`` has the GPS screening counts of this log's fixes (``screened``)."""
+        arrays, rejected = core.stream_arrays(log)
+        t = arrays[0]
+        n = len(t)
         out = core.output_arrays(n)
         t0 = time.perf_counter()
-        for k0, k1 in progress_chunks(n, progress, desc=self.name):
-            k = k0
+        for k0, k1 in progress_chunks(n - first, progress, desc=self.name):
+            k, k1 = first + k0, first + k1
             while k < k1:
                 k = ins_mpo_kernel(self.state, self.gain_state, self.Lt, self._p, self._mp,
                                    *arrays, k, k1, out["q"], out["nav"], out["bg"], out["ba"])
                 if k < k1:
-                    self._update_gain(params)
+                    self._update_gain(self.params_used)
         runtime = time.perf_counter() - t0
-        s = self.state
-        rejected.update(core.kernel_rejections(s))
-        notes = notes + core.alignment_note(t, out["q"]) + core.rejection_notes(rejected)
-        if s[core.S_INIT] == 0.0:
-            notes.append("never aligned: no usable GPS fix after the alignment time")
-        cn = core.course_note(s, self._p, log)
-        if cn:
-            notes.append(cn)
         info = {
-            "notes": notes, "counts": core.counters(s), "rejected": rejected,
+            "counts": core.counters(self.state), "screened": rejected,
             "gain_recomputations": int(self.gain_state[G_N_RECOMPUTE]),
             "gain_seconds": self.gain_seconds, "cond_Omega_max": self.cond_max,
             "alpha": self.alpha_used,
         }
-        return Estimate(self.name, t, out["q"], runtime, extra=core.estimate_extra(out), info=info)
+        extra = core.estimate_extra({k: v[first:] for k, v in out.items()})
+        return Estimate(self.name, t[first:], out["q"][first:], runtime, extra=extra, info=info)
+
+    def rejected(self, screened: dict) -> dict:
+        """:func:`mponav.estimators.ins_core.all_rejections` of this run."""
+        return core.all_rejections(self.state, screened)
+
+    def end_notes(self, log, rejected: dict, n_unaligned: int = 0, unaligned_s: float = 0.0
+                  ) -> list[str]:
+        """:func:`mponav.estimators.ins_core.end_notes` of this run."""
+        return core.end_notes(self.state, self._p, log, rejected, n_unaligned, unaligned_s)

@@ -15,10 +15,25 @@ no memory of the estimate's uncertainty.
 Gain schedule.  ``Q`` and ``R`` are isotropic, so with ``T = diag(I, C_nb)`` (body bias →
 NED) and the gravity channel rotated to NED, ``L(C) = T(C)⁻¹ L̃ M(C)`` where ``L̃`` depends
 only on ``f_n`` (the specific force in NED), on the heading rows (which depend on pitch
-and on the field's dip) and on which channels are active.  ``L̃`` is recomputed when one
-of these moves by more than a threshold (``recompute_angle_rad`` for directions,
-``recompute_norm_tol`` for ‖f_n‖) or a channel switches on/off; between recomputations the
-gain is exact for the current attitude.
+and on the field's dip) and on which channels are active.  The NED design problem is also
+invariant under a rotation ``Rz(β)`` about the vertical (the NED process model has no
+heading dependence; the gravity and zero-rate residuals, the heading rows and ``f_n``
+rotate with it): ``L̃(Rz f_n, Rz rows) = B L̃ Mᵀ`` with ``B = blkdiag(Rz, Rz)`` and ``M``
+rotating the gravity and zero-rate columns (``tests/test_mpo_yaw_invariance.py``).  So the
+design is keyed in a yaw-aligned frame: at each design the reference horizontal direction
+is the horizontal part of ``f_n`` when it is at least :data:`REF_FN_MIN`, else the course
+row's tilt terms (at least :data:`REF_ROW_MIN`), else the field row's when the heading row
+has them (``mag_heading_only`` off), else none (β = 0); the design is stored with its yaw
+``β_used`` and the invariants (``f_n`` and the heading rows rotated by ``−β_used``).
+Between designs ``β_now`` is the yaw of the same reference now (held while it is at least
+:data:`REF_HOLD` of its threshold, else the rotation applied so far is kept),
+``mpo_needs_gain`` compares the invariants rotated by ``−β_now`` with the stored ones, and
+each correction applies the stored design rotated by ``Δβ = β_now − β_used`` (the NED
+residuals rotated into the design's frame, ``L̃_used``, both 3-blocks of ``δx`` rotated
+back): the exact design of the rotated key, the same key compared.  ``L̃`` is recomputed
+when an invariant moves by more than a threshold (``recompute_angle_rad`` for directions
+and heading-row terms, ``recompute_norm_tol`` for ‖f_n‖) or a channel switches on/off; in a
+steady turn the horizontal ``f_n`` turns with the heading and the design is only rotated.
 
 Degree of stability.  The design can be made on ``F + σI`` (every eigenvalue of ``F − LH``
 left of ``−σ``).  ``mpo`` schedules ``σ(t) = σ_ss + σ₀ e^{−(t−t₀)/τ}`` from the start
@@ -62,15 +77,16 @@ __all__ = [
     "mpo_reference_run",
     "mpo_step",
     "nav_gain",
+    "rotated_nav_gain",
 ]
 
 # gain-schedule state slots
 G_VALID = 0
-G_FN_USED = 1  # 3
+G_FN_USED = 1  # 3, f_n (NED) of the design (the schedule compares G_KEY_USED)
 G_COURSE_USED = 4
 G_FN_NOW = 5  # 3
 G_COURSE_NOW = 8
-G_HC_USED = 9  # course row tilt terms (2)
+G_HC_USED = 9  # course row tilt terms (2) of the design, NED
 G_HC_NOW = 11  # 2
 G_MN_NOW = 13  # 3, field in NED from the last accepted magnetometer sample
 G_N_RECOMPUTE = 16
@@ -82,7 +98,43 @@ G_MARGIN_USED = 21  # degree of stability the gain was designed for, 1/s
 G_T0 = 22  # start of the start-up schedule (initialisation, or a heading aid's return)
 G_T_COURSE_LAST = 23  # last time a GPS course was used
 G_MARGIN_AMP = 24  # σ₀ of the schedule running now (start-up or re-acquisition), 1/s
-GAIN_STATE_SIZE = 26
+# yaw-aligned design key (see the module docstring, "Gain schedule")
+G_REF_USED = 25  # reference direction of the design (REF_*)
+G_BETA_USED = 26  # its yaw β_used at design time, rad (0 with REF_NONE)
+G_REF_CS_USED = 27  # 2: cos β_used, sin β_used
+G_ROT = 29  # 2: cos Δβ, sin Δβ (Δβ = β_now − β_used) the corrections apply; set by mpo_needs_gain
+G_KEY_USED = 31  # 7: the design's invariants, aligned: f_n (3), course row (2), field row (2)
+G_KEY_NOW = 38  # 7: the same now (written by _aligned_key)
+G_MN_USED = 45  # 3: the field in NED the design used (0: none known, heading-only row)
+G_MAG_ROW = 48  # 1 when the design's heading row has the field's tilt terms (mag_heading_only off)
+G_WORK = 49  # 6: work buffer of the corrections; holds the last δx applied
+GAIN_STATE_SIZE = 55
+
+#: reference direction of the yaw-aligned design key
+REF_NONE = 0.0
+REF_FN = 1.0  # horizontal part of f_n
+REF_COURSE = 2.0  # tilt terms of the GPS course row (the body x axis's horizontal direction)
+REF_FIELD = 3.0  # tilt terms of the magnetic heading row (magnetic north)
+#: the horizontal f_n defines the reference direction from this magnitude on, m/s².
+#: ≈ 3° of f_n tilt, well inside the 10° direction tolerance: below it the horizontal
+#: direction hardly matters to the design.  The estimate's horizontal f_n scatters by
+#: 0.06-0.09 m/s² over a few seconds in the simulated vehicles (median deviation from a 3 s
+#: mean), so at 0.5 its direction is good to ~10°; a noisy β costs no exactness (the aligned
+#: f_n is on the reference axis whatever β is), it only turns the small heading-row terms
+#: of the key.  0.25 and 1.0 recompute about as often
+REF_FN_MIN = 0.5
+#: a heading row's tilt terms (≈ tan pitch for the course, tan dip for the field) define it
+#: from this magnitude on: computed from the estimate, so noise-free, and below it (< 3°)
+#: the terms are small against the row tolerance tan(recompute_angle_rad)
+REF_ROW_MIN = 0.05
+#: between designs β_now follows the design's reference direction while that is at least
+#: this fraction of its threshold; below (the turn is over, the vehicle levels) the rotation
+#: the corrections apply is kept.  Any β_now gives the exact design of the rotated key, and
+#: the key is compared in the frame of that same β_now, so the reference kind is chosen only
+#: at a design and a change of kind is no reason to recompute by itself (as one it cost more
+#: recomputations than it saved on the simulated car: a horizontal f_n crossing 0.5 m/s²
+#: moves the design far less than the 10° tolerance)
+REF_HOLD = 0.5
 
 # schedule / sampling parameter slots
 M_ANGLE = 0
@@ -217,8 +269,71 @@ def current_margin(s, gs, mp):
 
 
 @njit(cache=True)
+def _row_terms(vx, vy, vz):
+    """Tilt terms of a heading row (``models.ahrs._heading_row``) of the direction ``v``."""
+    h2 = vx * vx + vy * vy
+    if h2 > 0.0:
+        return -vz * vx / h2, -vz * vy / h2
+    return 0.0, 0.0
+
+
+@njit(cache=True)
+def _ref_vector(gs, kind):
+    """The horizontal vector that defines the reference direction ``kind`` now, and the
+    magnitude from which it does (zero vector for ``REF_NONE`` or an inactive channel)."""
+    if kind == REF_FN:
+        return gs[G_FN_NOW], gs[G_FN_NOW + 1], REF_FN_MIN
+    if kind == REF_COURSE and gs[G_COURSE_NOW] > 0.0:
+        return gs[G_HC_NOW], gs[G_HC_NOW + 1], REF_ROW_MIN
+    if kind == REF_FIELD and gs[G_MAG_ROW] > 0.0 and gs[G_MAG_ON] > 0.0:
+        x, y = _row_terms(gs[G_MN_NOW], gs[G_MN_NOW + 1], gs[G_MN_NOW + 2])
+        return x, y, REF_ROW_MIN
+    return 0.0, 0.0, 1.0
+
+
+@njit(cache=True)
+def _choose_reference(gs):
+    """At a design: the first of f_n, course row, field row whose horizontal part is at
+    least its threshold; ``(kind, cos β, sin β)`` (``REF_NONE``: β = 0)."""
+    for kind in (REF_FN, REF_COURSE, REF_FIELD):
+        x, y, thr = _ref_vector(gs, kind)
+        h = math.sqrt(x * x + y * y)
+        if h >= thr:
+            return kind, x / h, y / h
+    return REF_NONE, 1.0, 0.0
+
+
+@njit(cache=True)
+def _aligned_key(gs, cb, sb):
+    """Write the invariants rotated by ``Rz(−β)`` to ``G_KEY_NOW``: f_n (3), the course row's
+    tilt terms (2; zero without the course), the field row's (2; zero unless the design has
+    them)."""
+    f0, f1 = gs[G_FN_NOW], gs[G_FN_NOW + 1]
+    c0, c1 = 0.0, 0.0
+    if gs[G_COURSE_NOW] > 0.0:
+        c0, c1 = gs[G_HC_NOW], gs[G_HC_NOW + 1]
+    m0, m1 = 0.0, 0.0
+    if gs[G_MAG_ROW] > 0.0 and gs[G_MAG_ON] > 0.0:
+        m0, m1 = _row_terms(gs[G_MN_NOW], gs[G_MN_NOW + 1], gs[G_MN_NOW + 2])
+    k = G_KEY_NOW
+    gs[k] = cb * f0 + sb * f1
+    gs[k + 1] = cb * f1 - sb * f0
+    gs[k + 2] = gs[G_FN_NOW + 2]
+    gs[k + 3] = cb * c0 + sb * c1
+    gs[k + 4] = cb * c1 - sb * c0
+    gs[k + 5] = cb * m0 + sb * m1
+    gs[k + 6] = cb * m1 - sb * m0
+
+
+@njit(cache=True)
 def mpo_needs_gain(s, gs, mp):
-    """True when the linearisation moved far enough from the one the gain was made for."""
+    """True when the linearisation moved far enough from the one the gain was made for.
+
+    Compares the invariants in the yaw-aligned frame of the design's reference direction
+    (:func:`_aligned_key`).  β_now is that direction now while it is at least ``REF_HOLD``
+    of its threshold, else the yaw the corrections are aligned to now (the rotation is
+    kept).  When it returns False it has set ``G_ROT`` to the ``Δβ = β_now − β_used`` the
+    corrections of the next sample apply."""
     if s[core.S_INIT] == 0.0:
         return False
     used = gs[G_MARGIN_USED]
@@ -227,29 +342,72 @@ def mpo_needs_gain(s, gs, mp):
     if (gs[G_VALID] == 0.0 or gs[G_COURSE_NOW] != gs[G_COURSE_USED]
             or gs[G_MAG_ON] != gs[G_MAG_USED] or gs[G_REST_NOW] != gs[G_REST_USED]):
         return True
-    fn, fu = gs[G_FN_NOW : G_FN_NOW + 3], gs[G_FN_USED : G_FN_USED + 3]
+    cu, su = gs[G_REF_CS_USED], gs[G_REF_CS_USED + 1]
+    x, y, thr = _ref_vector(gs, gs[G_REF_USED])
+    h = math.sqrt(x * x + y * y)
+    follow = gs[G_REF_USED] != REF_NONE and h >= REF_HOLD * thr
+    if follow:
+        cb, sb = x / h, y / h
+        cr, sr = cb * cu + sb * su, sb * cu - cb * su
+    else:  # no direction to follow: keep the rotation the corrections apply now
+        cr, sr = gs[G_ROT], gs[G_ROT + 1]
+        cb, sb = cu * cr - su * sr, su * cr + cu * sr
+    _aligned_key(gs, cb, sb)
+    fn, fu = gs[G_KEY_NOW : G_KEY_NOW + 3], gs[G_KEY_USED : G_KEY_USED + 3]
     nn = math.sqrt(fn[0] ** 2 + fn[1] ** 2 + fn[2] ** 2)
     nu = math.sqrt(fu[0] ** 2 + fu[1] ** 2 + fu[2] ** 2)
     if abs(nn / nu - 1.0) > mp[M_NORM_TOL] or _angle_moved(fn, fu, mp[M_ANGLE]):
         return True
     tol = math.tan(mp[M_ANGLE])
-    for i in range(2):
-        if abs(gs[G_HC_NOW + i] - gs[G_HC_USED + i]) > tol:
+    for i in range(3, 7):  # course row, field row
+        if abs(gs[G_KEY_NOW + i] - gs[G_KEY_USED + i]) > tol:
             return True
+    if follow:
+        gs[G_ROT] = cr
+        gs[G_ROT + 1] = sr
     return False
 
 
 @njit(cache=True)
-def _correct(s, p, Lt, c0, m, nu_n, dt, weight, C):
-    """``δx = L_j ν_j Δt`` with the nav-frame gain ``L̃`` mapped to the current attitude."""
-    dxt = np.zeros(6)
+def _inject(s, gs, p, C, scale):
+    """``G_WORK`` holds ``L̃_used ν`` (ν in the design's frame): rotate both 3-blocks by
+    ``Rz(Δβ)`` back to NED, the bias block NED → body, scale, and apply."""
+    c, sn = gs[G_ROT], gs[G_ROT + 1]
+    w = gs[G_WORK : G_WORK + 6]
+    a0 = (c * w[0] - sn * w[1]) * scale
+    a1 = (sn * w[0] + c * w[1]) * scale
+    a2 = w[2] * scale
+    b0 = (c * w[3] - sn * w[4]) * scale
+    b1 = (sn * w[3] + c * w[4]) * scale
+    b2 = w[5] * scale
+    w[0], w[1], w[2] = a0, a1, a2
+    for i in range(3):  # bias correction NED → body
+        w[3 + i] = C[0, i] * b0 + C[1, i] * b1 + C[2, i] * b2
+    return core.apply_correction(s, p, w)
+
+
+@njit(cache=True)
+def _correct(s, gs, p, Lt, c0, nu_b, dt, weight, C):
+    """``δx = L_j ν_j Δt`` for a vector channel (gravity ``c0 = 0``, zero rate ``c0 = 5``)
+    whose residual ``nu_b`` is in body axes: ν_n = C ν_b, rotated by ``Rz(−Δβ)`` into the
+    frame of the stored design ``L̃``, which is then rotated back (:func:`_inject`)."""
+    c, sn = gs[G_ROT], gs[G_ROT + 1]
+    n0 = C[0, 0] * nu_b[0] + C[0, 1] * nu_b[1] + C[0, 2] * nu_b[2]
+    n1 = C[1, 0] * nu_b[0] + C[1, 1] * nu_b[1] + C[1, 2] * nu_b[2]
+    n2 = C[2, 0] * nu_b[0] + C[2, 1] * nu_b[1] + C[2, 2] * nu_b[2]
+    v0 = c * n0 + sn * n1
+    v1 = c * n1 - sn * n0
     for i in range(6):
-        for j in range(m):
-            dxt[i] += Lt[i, c0 + j] * nu_n[j]
-    dxt *= dt * weight
-    dx = dxt.copy()
-    dx[3:6] = C.T @ dxt[3:6]  # bias correction NED → body
-    return core.apply_correction(s, p, dx)
+        gs[G_WORK + i] = Lt[i, c0] * v0 + Lt[i, c0 + 1] * v1 + Lt[i, c0 + 2] * n2
+    return _inject(s, gs, p, C, dt * weight)
+
+
+@njit(cache=True)
+def _correct1(s, gs, p, Lt, col, nu, dt, weight, C):
+    """``δx = L_j ν_j Δt`` for a scalar channel (heading ``col = 3``, course ``col = 4``)."""
+    for i in range(6):
+        gs[G_WORK + i] = Lt[i, col] * nu
+    return _inject(s, gs, p, C, dt * weight)
 
 
 @njit(cache=True)
@@ -313,7 +471,7 @@ def mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps, sat):
             scale = kalman.gate_scale(nu * nu / r, core.course_gate(s, p, nu * nu / r, mp[M_GATE_OPEN]))
             s[core.S_N_COURSE] += 1.0
             s[core.S_N_COURSE_GATED] += 1.0 if scale > 1.0 else 0.0
-            C = _correct(s, p, Lt, 4, 1, np.array([nu]), _cap(dtc, mp[M_DT_GPS], mp[M_DT_CAP]), 1.0 / scale, C)
+            C = _correct1(s, gs, p, Lt, 4, nu, _cap(dtc, mp[M_DT_GPS], mp[M_DT_CAP]), 1.0 / scale, C)
     if core.core_acc_ready(s, p, acc, sat[3]):
         n_block = s[core.S_ACC_N]
         nu, H, r, dta, f_n = core.gravity_innovation(s, p, t, C)
@@ -328,13 +486,13 @@ def mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps, sat):
         s[core.S_N_ACC] += 1.0
         s[core.S_N_ACC_GATED] += 1.0 if scale > 1.0 else 0.0
         # adaptive R and the soft gate enter as a weight r_nom / (r · scale) on the gain
-        C = _correct(s, p, Lt, 0, 3, C @ nu, _cap(dta, mp[M_DT_ACC], mp[M_DT_CAP]), r_nom / (r * scale), C)
+        C = _correct(s, gs, p, Lt, 0, nu, _cap(dta, mp[M_DT_ACC], mp[M_DT_CAP]), r_nom / (r * scale), C)
         rest = core.at_rest(s, p, t)
         gs[G_REST_NOW] = 1.0 if rest else 0.0
         if rest and gs[G_REST_USED] > 0.0:  # the gain has the channel (else: next sample)
             nu, H, r = core.zero_rate_innovation(s, p, dta, n_block)
             s[core.S_N_ZARU] += 1.0
-            C = _correct(s, p, Lt, 5, 3, C @ nu, _cap(dta, mp[M_DT_ACC], mp[M_DT_CAP]), 1.0, C)
+            C = _correct(s, gs, p, Lt, 5, nu, _cap(dta, mp[M_DT_ACC], mp[M_DT_CAP]), 1.0, C)
         core.end_block(s)
     if p[core.P_USE_MAG] > 0.0:
         for i in range(mags.shape[0]):
@@ -359,7 +517,7 @@ def mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps, sat):
                     continue
             s[core.S_N_MAG] += 1.0
             s[core.S_N_MAG_GATED] += 1.0 if scale > 1.0 else 0.0
-            C = _correct(s, p, Lt, 3, 1, np.array([nu]), _cap(dtm, mp[M_DT_MAG], mp[M_DT_CAP]), 1.0 / scale, C)
+            C = _correct1(s, gs, p, Lt, 3, nu, _cap(dtm, mp[M_DT_MAG], mp[M_DT_CAP]), 1.0 / scale, C)
 
 
 @njit(cache=True)
@@ -440,7 +598,7 @@ def body_gain(params: MpoParams, C_nb, f_n, m_n, course_active, dt_acc, dt_mag, 
 
 def nav_gain(params: MpoParams, C_nb, f_n, m_n, course_active, dt_acc, dt_mag, dt_gps,
              has_mag=True, rest=False, margin=None):
-    """``L̃ = T L M⁻¹`` (6 × 5): the gain in NED coordinates, invariant under attitude
+    """``L̃ = T L M⁻¹`` (6 × 8): the gain in NED coordinates, invariant under attitude
     changes that leave the linearisation's invariants (f_n, heading rows) alone."""
     L, chans, info = body_gain(params, C_nb, f_n, m_n, course_active, dt_acc, dt_mag, dt_gps,
                                has_mag, rest, margin)
@@ -457,6 +615,20 @@ def nav_gain(params: MpoParams, C_nb, f_n, m_n, course_active, dt_acc, dt_mag, d
     if params.ahrs.mag_heading_only:
         Lt[0:2, 3] = 0.0  # as in the EKF: the magnetometer corrects heading only
     return Lt, info
+
+
+def rotated_nav_gain(Lt, cos_b, sin_b) -> np.ndarray:
+    """``blkdiag(Rz, Rz) · L̃ · blkdiag(Rzᵀ (gravity 0:3), 1 (heading), 1 (course),
+    Rzᵀ (zero rate 5:8))`` with ``Rz`` the rotation by β about the NED vertical: the nav
+    gain of the design problem rotated by β (``L̃`` as :func:`nav_gain` returns it)."""
+    R = np.array([[cos_b, -sin_b, 0.0], [sin_b, cos_b, 0.0], [0.0, 0.0, 1.0]])
+    B = np.zeros((6, 6))
+    B[:3, :3] = R
+    B[3:, 3:] = R
+    M = np.eye(N_CH)
+    M[0:3, 0:3] = R
+    M[5:8, 5:8] = R
+    return B @ np.asarray(Lt, float) @ M.T
 
 
 class MpoAhrs:
@@ -527,8 +699,26 @@ class MpoAhrs:
         gs[G_MAG_USED] = gs[G_MAG_ON]
         gs[G_REST_USED] = gs[G_REST_NOW]
         gs[G_HC_USED : G_HC_USED + 2] = gs[G_HC_NOW : G_HC_NOW + 2]
+        gs[G_MN_USED : G_MN_USED + 3] = 0.0 if m_n is None else m_n
+        # the yaw-aligned key of this design (the same kernel mpo_needs_gain compares with)
+        gs[G_MAG_ROW] = 0.0 if params_used.ahrs.mag_heading_only else 1.0
+        kind, cb, sb = _choose_reference(gs)
+        _aligned_key(gs, cb, sb)
+        gs[G_REF_USED] = kind
+        gs[G_REF_CS_USED] = cb
+        gs[G_REF_CS_USED + 1] = sb
+        gs[G_BETA_USED] = math.atan2(sb, cb)
+        gs[G_KEY_USED : G_KEY_USED + 7] = gs[G_KEY_NOW : G_KEY_NOW + 7]
+        gs[G_ROT] = 1.0
+        gs[G_ROT + 1] = 0.0
         gs[G_VALID] = 1.0
         gs[G_N_RECOMPUTE] += 1.0
+
+    def applied_nav_gain(self) -> np.ndarray:
+        """The NED-coordinate gain (6 × 8) the corrections apply now: the stored design
+        rotated by Δβ, ``blkdiag(Rz, Rz) L̃_used Mᵀ`` (``M``: ``Rz`` on the gravity and
+        zero-rate columns, 1 on heading and course)."""
+        return rotated_nav_gain(self.Lt, self.gain_state[G_ROT], self.gain_state[G_ROT + 1])
 
     def step(self, t: float, gyr_b, acc_b, mag_b=None, gps=None) -> np.ndarray:
         """One IMU sample; arguments as :meth:`mponav.estimators.ekf.EkfAhrs.step`."""
@@ -543,46 +733,61 @@ class MpoAhrs:
                  _step_saturation(self.params.ahrs, gyr_b, acc_b))
         return self.state[core.S_Q : core.S_Q + 4].copy()
 
-    def _start(self, log, mag_cal):
-        """Prepare a batch run: parameters completed for the log, nominal sampling intervals
-        from the log, a fresh state.  Returns ``(params, notes, arrays)``."""
+    def run(self, log, *, progress=False, mag_cal=None) -> Estimate:
+        notes, log = self.begin(log, mag_cal)
+        est = self.advance(log, progress=progress)
+        est.info["notes"] = notes + self.end_notes(log)
+        return est
+
+    # ``run`` in three parts, so that a long log can be run one time slice at a time
+    # (:func:`mponav.estimators.chunked.run_chunked`): the same kernel over the same state.
+    def begin(self, log, mag_cal=None):
+        """Settle the parameters for ``log`` (:func:`prepare_run`), the nominal sampling
+        intervals of the design from its samples, a fresh state; returns ``(notes, the
+        prepared log)``."""
         ahrs, notes, log = prepare_run(self.params.ahrs, log, mag_cal)
         params = self.params.replace(ahrs=ahrs)
         self.params_used = params
-        arrays = core.stream_arrays(log)
         med = lambda x, d: float(np.median(np.diff(x))) if x is not None and len(x) > 1 else d
         self.reset(
-            imu_dt_s=med(arrays[0], 0.01),
+            imu_dt_s=med(log.imu.t, 0.01),
             mag_dt_s=med(log.mag.t, 0.02) if log.mag is not None and len(log.mag) else None,
             gps_dt_s=med(log.gps.t if log.gps is not None else None, 1.0),
         )
         self._p = params.ahrs.to_array()
-        return params, notes, arrays
+        return notes, log
 
-    def run(self, log, *, progress=False, mag_cal=None) -> Estimate:
-        params, notes, arrays = self._start(log, mag_cal)
+    def advance(self, log, *, first: int = 0, progress=False) -> Estimate:
+        """The kernel over the IMU samples ``first:`` of a prepared log, from the state and
+        gain the previous call left (sample ``first - 1`` is the last one already run)."""
+        arrays = core.stream_arrays(log)
         t = arrays[0]
         n = len(t)
         q_out, b_out = np.empty((n, 4)), np.empty((n, 3))
+        params = self.params_used
         t0 = time.perf_counter()
-        for k0, k1 in progress_chunks(n, progress, desc="mpo"):
-            k = k0
+        for k0, k1 in progress_chunks(n - first, progress, desc=self.name):
+            k, k1 = first + k0, first + k1
             while k < k1:
                 k = mpo_run_kernel(self.state, self.gain_state, self.Lt, self._p, self._mp,
                                    *arrays, k, k1, q_out, b_out)
                 if k < k1:
                     self._update_gain(params)
         runtime = time.perf_counter() - t0
-        cn = core.course_note(self.state, self._p, log)
         info = {
-            "notes": [*notes, cn] if cn else notes,
             "counts": core.counters(self.state),
             "gain_recomputations": int(self.gain_state[G_N_RECOMPUTE]),
             "gain_seconds": self.gain_seconds,
             "cond_Omega_max": self.cond_max,
+            "startup_margin": params.startup_margin,
         }
-        info["startup_margin"] = params.startup_margin
-        return Estimate(self.name, t, q_out, runtime, extra={"gyro_bias_b": b_out}, info=info)
+        return Estimate(self.name, t[first:], q_out[first:], runtime,
+                        extra={"gyro_bias_b": b_out[first:]}, info=info)
+
+    def end_notes(self, log) -> list[str]:
+        """What the whole run says at its end (``log``: its GPS and duration)."""
+        cn = core.course_note(self.state, self._p, log)
+        return [cn] if cn else []
 
     def get_state(self):
         """Everything ``step`` needs to continue (filter state, gain schedule, gain)."""
@@ -618,8 +823,9 @@ def mpo_reference_run(log, params: MpoParams | None = None) -> np.ndarray:
     are still the compiled ones: the run with no compiled code at all is
     ``tests/_nojit_kernels.py`` (``NUMBA_DISABLE_JIT=1``)."""
     est = MpoAhrs(params)
-    used, _, arrays = est._start(log, None)
-    t, gyr, acc, mag, mag_hi, gps, gps_hi, sat = arrays
+    _, log = est.begin(log)
+    used = est.params_used
+    t, gyr, acc, mag, mag_hi, gps, gps_hi, sat = core.stream_arrays(log)
     out = np.empty((len(t), 4))
     for k in range(len(t)):
         if mpo_needs_gain.py_func(est.state, est.gain_state, est._mp):

@@ -65,18 +65,9 @@ def _cut_last_row(path: Path, lineno: int, notes: list | None) -> None:
         notes.append(text)
 
 
-def read_numeric_csv(path, delimiter: str = ",", *, notes: list | None = None) -> tuple[list[str], np.ndarray]:
-    """Header names (stripped) and an ``(n_rows, n_columns)`` float array of a numeric CSV file.
-
-    Blank lines and lines starting with ``#`` are skipped; a trailing delimiter on every line
-    (an empty last header name) is tolerated; an empty field reads as NaN.  Errors name the file
-    line (1-based, as an editor shows it) and the column: an empty file, a header without rows,
-    a field that is not a number, a line with fewer or more fields than the header (a
-    truncated line; an extra field would shift the values after it).  A last data line without
-    a line end may be cut inside its last number: it is not used, and ``notes`` (a list the
-    reader puts into ``meta["notes"]``) says so; without ``notes`` it is an error.
-    """
-    path = Path(path)
+def _csv_header(path: Path, delimiter: str) -> tuple[int, list[str], int]:
+    """``(header line index, column names, trailing delimiters)`` of a numeric CSV file,
+    checked: a file that exists and is not empty, named columns, no name twice."""
     if not path.is_file():
         raise LogFormatError(path, "file not found")
     if path.stat().st_size == 0:
@@ -95,8 +86,12 @@ def read_numeric_csv(path, delimiter: str = ",", *, notes: list | None = None) -
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise LogFormatError(path, f"line {h_index + 1}: column name '{dup[0]}' appears twice in the header")
-    n = len(names)
-    cut = _unterminated_last_line(path)
+    return h_index, names, n_trailing
+
+
+def _fast_rows(source, delimiter: str, n: int, n_trailing: int, **kw) -> np.ndarray | None:
+    """The rows of ``source`` (a path or a list of lines) by ``np.loadtxt``, or None when
+    they need the slow path (a bad field, a line of another width, an empty field)."""
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # "input contained no data": reported below
@@ -105,15 +100,91 @@ def read_numeric_csv(path, delimiter: str = ",", *, notes: list | None = None) -
             # delimiter read as 0 and are checked to be empty.
             converters = {j: (lambda s: 0.0 if not s.strip() else np.nan)
                           for j in range(n, n + n_trailing)}
-            data = np.loadtxt(
-                path, delimiter=delimiter, skiprows=h_index + 1, ndmin=2, comments="#",
-                dtype=float, encoding="utf-8-sig", converters=converters or None,
-            )
-        fast_ok = data.shape[1] == n + n_trailing and not (data[:, n:] != 0).any()
-        data = data[:, :n]
+            data = np.loadtxt(source, delimiter=delimiter, ndmin=2, comments="#", dtype=float,
+                              converters=converters or None, **kw)
     except ValueError:
-        fast_ok = False
-    if fast_ok and data.shape[0] > 0:
+        return None
+    if data.shape[1] != n + n_trailing or (data[:, n:] != 0).any():
+        return None
+    return data[:, :n]
+
+
+def _slow_rows(path: Path, numbered_lines, names: list[str], n_trailing: int, delimiter: str):
+    """``(rows, lines with empty fields past the last column, line number of an unterminated
+    last row or 0)`` of data lines ``(lineno, line)``, naming the exact problem of a bad one
+    (a line of fewer or more fields than the header, a field that is not a number) and
+    reading an empty field as NaN."""
+    n = len(names)
+    rows = []
+    last_cut = 0
+    extra_empty: list[int] = []
+    for lineno, line in numbered_lines:
+        fields = line.rstrip("\r\n").split(delimiter)
+        cut = not line.endswith("\n")  # the last line, without its newline
+        if len(fields) < n:
+            last = " (the last line is cut short: truncated file?)" if cut else ""
+            raise LogFormatError(
+                path, f"line {lineno} has {len(fields)} fields but the header has {n}{last}"
+            )
+        if cut and any(not f.strip() for f in fields[:n]):
+            raise LogFormatError(
+                path, f"line {lineno} (the last) has empty fields and no line end: truncated file?"
+            )
+        if any(f.strip() for f in fields[n:]):
+            raise LogFormatError(path, f"line {lineno} has {len(fields)} fields but the header has {n}")
+        if len(fields) > n + n_trailing:  # empty fields past the header's: nothing shifts
+            extra_empty.append(lineno)
+        row = []
+        for j in range(n):
+            f = fields[j].strip()
+            if f == "":
+                row.append(np.nan)
+                continue
+            try:
+                row.append(float(f))
+            except ValueError:
+                raise LogFormatError(
+                    path, f"line {lineno}, column '{names[j]}': cannot read '{f[:40]}' as a number"
+                ) from None
+        rows.append(row)
+        last_cut = lineno if cut else 0
+    return rows, extra_empty, last_cut
+
+
+def _extra_empty_note(path: Path, extra_empty: list[int], notes: list | None) -> None:
+    if extra_empty and notes is not None:
+        k = len(extra_empty)
+        notes.append(f"{path.name}: {k} line{'s' if k > 1 else ''} with empty fields after the "
+                     f"last column (first: line {extra_empty[0]}), ignored")
+
+
+def _data_lines(fh, h_index: int):
+    """``(lineno, line)`` of the data lines after the header: not blank, not ``#`` comments."""
+    for lineno, line in enumerate(fh, start=1):
+        if lineno <= h_index + 1:
+            continue
+        s = line.strip()
+        if s and not s.startswith("#"):
+            yield lineno, line
+
+
+def read_numeric_csv(path, delimiter: str = ",", *, notes: list | None = None) -> tuple[list[str], np.ndarray]:
+    """Header names (stripped) and an ``(n_rows, n_columns)`` float array of a numeric CSV file.
+
+    Blank lines and lines starting with ``#`` are skipped; a trailing delimiter on every line
+    (an empty last header name) is tolerated; an empty field reads as NaN.  Errors name the file
+    line (1-based, as an editor shows it) and the column: an empty file, a header without rows,
+    a field that is not a number, a line with fewer or more fields than the header (a
+    truncated line; an extra field would shift the values after it).  A last data line without
+    a line end may be cut inside its last number: it is not used, and ``notes`` (a list the
+    reader puts into ``meta["notes"]``) says so; without ``notes`` it is an error.
+    """
+    path = Path(path)
+    h_index, names, n_trailing = _csv_header(path, delimiter)
+    n = len(names)
+    cut = _unterminated_last_line(path)
+    data = _fast_rows(path, delimiter, n, n_trailing, skiprows=h_index + 1, encoding="utf-8-sig")
+    if data is not None and data.shape[0] > 0:
         if cut:
             _cut_last_row(path, data_line_numbers(path)[-1], notes)
             data = data[:-1]
@@ -121,49 +192,10 @@ def read_numeric_csv(path, delimiter: str = ",", *, notes: list | None = None) -
                 raise LogFormatError(path, "header only, no data rows (the one row has no line end: cut short?)")
         return names, data
     # Slow path: find the exact problem (or parse empty fields as NaN).
-    rows = []
-    last_cut = 0
-    extra_empty: list[int] = []
     with open(path, encoding="utf-8-sig", errors="replace") as fh:
-        for lineno, line in enumerate(fh, start=1):
-            if lineno <= h_index + 1:
-                continue
-            s = line.strip()
-            if not s or s.startswith("#"):
-                continue
-            fields = line.rstrip("\r\n").split(delimiter)
-            cut = not line.endswith("\n")  # the last line, without its newline
-            if len(fields) < n:
-                last = " (the last line is cut short: truncated file?)" if cut else ""
-                raise LogFormatError(
-                    path, f"line {lineno} has {len(fields)} fields but the header has {n}{last}"
-                )
-            if cut and any(not f.strip() for f in fields[:n]):
-                raise LogFormatError(
-                    path, f"line {lineno} (the last) has empty fields and no line end: truncated file?"
-                )
-            if any(f.strip() for f in fields[n:]):
-                raise LogFormatError(path, f"line {lineno} has {len(fields)} fields but the header has {n}")
-            if len(fields) > n + n_trailing:  # empty fields past the header's: nothing shifts
-                extra_empty.append(lineno)
-            row = []
-            for j in range(n):
-                f = fields[j].strip()
-                if f == "":
-                    row.append(np.nan)
-                    continue
-                try:
-                    row.append(float(f))
-                except ValueError:
-                    raise LogFormatError(
-                        path, f"line {lineno}, column '{names[j]}': cannot read '{f[:40]}' as a number"
-                    ) from None
-            rows.append(row)
-            last_cut = lineno if cut else 0
-    if extra_empty and notes is not None:
-        k = len(extra_empty)
-        notes.append(f"{path.name}: {k} line{'s' if k > 1 else ''} with empty fields after the "
-                     f"last column (first: line {extra_empty[0]}), ignored")
+        rows, extra_empty, last_cut = _slow_rows(path, _data_lines(fh, h_index), names,
+                                                 n_trailing, delimiter)
+    _extra_empty_note(path, extra_empty, notes)
     if last_cut:
         _cut_last_row(path, last_cut, notes)
         rows.pop()
@@ -172,6 +204,53 @@ def read_numeric_csv(path, delimiter: str = ",", *, notes: list | None = None) -
     if not rows:
         raise LogFormatError(path, "header only, no data rows")
     return names, np.array(rows, dtype=float)
+
+
+def iter_numeric_csv(path, rows: int, delimiter: str = ",", *, notes: list | None = None):
+    """:func:`read_numeric_csv` one block of at most ``rows`` data rows at a time, for files
+    too long to hold: yields ``(names, data, line numbers)`` with the same checks, the same
+    errors (naming the file line) and the same notes (said once the file is read through).
+    Memory is one block, whatever the file's length."""
+    path = Path(path)
+    h_index, names, n_trailing = _csv_header(path, delimiter)
+    n = len(names)
+    extra_empty: list[int] = []
+    seen = 0
+
+    def block(lines, numbers):
+        data = _fast_rows(lines, delimiter, n, n_trailing)
+        cut = not lines[-1].endswith("\n")
+        if data is None or data.shape[0] != len(lines):
+            found, empty, last_cut = _slow_rows(path, zip(numbers, lines), names, n_trailing,
+                                                delimiter)
+            extra_empty.extend(empty)
+            data = np.array(found, dtype=float).reshape(-1, n)
+            cut = bool(last_cut)
+        nums = np.asarray(numbers, dtype=np.int64)
+        if cut:  # only the file's last line can lack its line end
+            _cut_last_row(path, int(nums[-1]), notes)
+            data, nums = data[:-1], nums[:-1]
+        return data, nums
+
+    with open(path, encoding="utf-8-sig", errors="replace") as fh:
+        lines: list[str] = []
+        numbers: list[int] = []
+        for lineno, line in _data_lines(fh, h_index):
+            lines.append(line)
+            numbers.append(lineno)
+            if len(lines) == rows:
+                data, nums = block(lines, numbers)
+                lines, numbers = [], []
+                seen += len(data)
+                yield names, data, nums
+        if lines:
+            data, nums = block(lines, numbers)
+            seen += len(data)
+            if len(data):
+                yield names, data, nums
+    _extra_empty_note(path, extra_empty, notes)
+    if not seen:
+        raise LogFormatError(path, "header only, no data rows")
 
 
 def data_line_numbers(path) -> list[int]:

@@ -50,6 +50,7 @@ __all__ = [
     "IMU_COLUMNS",
     "MAG_COLUMNS",
     "META_KEYS",
+    "NativeSlices",
     "check_meta",
     "looks_native",
     "read_native",
@@ -290,58 +291,55 @@ def _col(names, data, name):
     return data[:, names.index(name)]
 
 
-def read_native(path) -> SensorLog:
-    """Read a native-format folder (or the path of its ``imu.csv``) into a sanitized :class:`SensorLog`."""
-    folder = Path(path)
-    if folder.is_file() and folder.name == "imu.csv":
-        folder = folder.parent
-    if not folder.exists():
-        raise LogFormatError(folder, "folder not found")
-    if not folder.is_dir():
-        raise LogFormatError(folder, "not a folder (the native format is a folder holding imu.csv)")
-    imu_path = folder / "imu.csv"
-    if not imu_path.is_file():
-        raise LogFormatError(
-            imu_path, f"missing: a native log folder needs imu.csv with columns {','.join(IMU_COLUMNS)}"
+class _Folder:
+    """A native log folder opened: its ``meta.json`` checked, units and scale factors."""
+
+    def __init__(self, path):
+        folder = Path(path)
+        if folder.is_file() and folder.name == "imu.csv":
+            folder = folder.parent
+        if not folder.exists():
+            raise LogFormatError(folder, "folder not found")
+        if not folder.is_dir():
+            raise LogFormatError(folder, "not a folder (the native format is a folder holding imu.csv)")
+        self.folder = folder
+        self.imu_path = folder / "imu.csv"
+        if not self.imu_path.is_file():
+            raise LogFormatError(
+                self.imu_path,
+                f"missing: a native log folder needs imu.csv with columns {','.join(IMU_COLUMNS)}",
+            )
+        self.meta_path = folder / "meta.json"
+        self.meta = _read_meta(folder)
+        _check_frames(self.meta, self.meta_path)
+        units = self.units = _units(self.meta, self.meta_path)
+        mp = self.meta_path
+        self.t_scale = _util.unit_factor(_util.TIME_UNITS, units.get("t", "s"), "time", mp)
+        self.gyr_scale = _util.unit_factor(_util.GYR_UNITS, units.get("gyr", "rad/s"), "gyroscope", mp)
+        self.acc_scale = _util.unit_factor(_util.ACC_UNITS, units.get("acc", "m/s^2"), "accelerometer", mp)
+        self.mag_unit, self.mag_factor = _util.mag_unit(units.get("mag", "uT"), mp)
+        self.mag_path, self.gps_path = folder / "mag.csv", folder / "gps.csv"
+        self.ref_path = folder / "reference.csv"
+
+    def imu(self, names, d) -> ImuStream:
+        _util.require_columns(self.imu_path, names, IMU_COLUMNS)
+        return ImuStream(
+            _col(names, d, "t") * self.t_scale,
+            np.column_stack([_col(names, d, c) for c in IMU_COLUMNS[1:4]]) * self.gyr_scale,
+            np.column_stack([_col(names, d, c) for c in IMU_COLUMNS[4:7]]) * self.acc_scale,
         )
-    meta_path = folder / "meta.json"
-    meta = _read_meta(folder)
-    _check_frames(meta, meta_path)
-    units = _units(meta, meta_path)
-    t_scale = _util.unit_factor(_util.TIME_UNITS, units.get("t", "s"), "time", meta_path)
-    gyr_scale = _util.unit_factor(_util.GYR_UNITS, units.get("gyr", "rad/s"), "gyroscope", meta_path)
-    acc_scale = _util.unit_factor(_util.ACC_UNITS, units.get("acc", "m/s^2"), "accelerometer", meta_path)
 
-    csv_notes: list[str] = []  # what the CSV reader had to say (a last line cut short)
-    names, d = _util.read_numeric_csv(imu_path, notes=csv_notes)
-    _util.require_columns(imu_path, names, IMU_COLUMNS)
-    imu = ImuStream(
-        _col(names, d, "t") * t_scale,
-        np.column_stack([_col(names, d, c) for c in IMU_COLUMNS[1:4]]) * gyr_scale,
-        np.column_stack([_col(names, d, c) for c in IMU_COLUMNS[4:7]]) * acc_scale,
-    )
-
-    mag = None
-    mag_path = folder / "mag.csv"
-    mag_unit, mag_factor = _util.mag_unit(units.get("mag", "uT"), meta_path)
-    if mag_path.exists():
-        names, d = _util.read_numeric_csv(mag_path, notes=csv_notes)
-        _util.require_columns(mag_path, names, MAG_COLUMNS)
-        mag = MagStream(
-            _col(names, d, "t") * t_scale,
-            np.column_stack([_col(names, d, c) for c in MAG_COLUMNS[1:]]) * mag_factor,
-            mag_unit,
+    def mag(self, names, d) -> MagStream:
+        _util.require_columns(self.mag_path, names, MAG_COLUMNS)
+        return MagStream(
+            _col(names, d, "t") * self.t_scale,
+            np.column_stack([_col(names, d, c) for c in MAG_COLUMNS[1:]]) * self.mag_factor,
+            self.mag_unit,
         )
-        declared = str(units.get("mag", "uT"))
-        if mag_factor != 1.0:
-            meta["mag_unit_converted"] = f"{declared} -> {mag_unit} (x{mag_factor:g})"
 
-    gps = None
-    gps_path = folder / "gps.csv"
-    if gps_path.exists():
-        names, d = _util.read_numeric_csv(gps_path, notes=csv_notes)
-        _util.require_columns(gps_path, names, GPS_COLUMNS)
-        if _util.all_or_none(gps_path, names, VEL_COLUMNS):
+    def gps(self, names, d) -> GpsStream:
+        _util.require_columns(self.gps_path, names, GPS_COLUMNS)
+        if _util.all_or_none(self.gps_path, names, VEL_COLUMNS):
             v_n = np.column_stack([_col(names, d, c) for c in VEL_COLUMNS])
         else:
             v_n = np.full((len(d), 3), np.nan)
@@ -351,31 +349,246 @@ def read_native(path) -> SensorLog:
                 continue
             v = _col(names, d, n)
             extra[n] = np.radians(v) if n in ANGLE_EXTRAS else v
-        gps = GpsStream(
-            _col(names, d, "t") * t_scale, np.radians(_col(names, d, "lat")),
+        return GpsStream(
+            _col(names, d, "t") * self.t_scale, np.radians(_col(names, d, "lat")),
             np.radians(_col(names, d, "lon")), _col(names, d, "alt"), v_n, extra,
         )
 
-    reference = None
-    ref_path = folder / "reference.csv"
-    if ref_path.exists():
-        reference = _read_reference(ref_path, t_scale, csv_notes)
+    def log_meta(self, *, has_mag: bool, has_pos: bool, csv_notes) -> dict:
+        """``log.meta``: meta.json's keys, then what the reader states (format, units in SI,
+        frames, ``position_known``) and its notes."""
+        meta = dict(self.meta)
+        if has_mag and self.mag_factor != 1.0:
+            declared = str(self.units.get("mag", "uT"))
+            meta["mag_unit_converted"] = f"{declared} -> {self.mag_unit} (x{self.mag_factor:g})"
+        meta.setdefault("source", "native")
+        meta["format"] = "native"
+        meta["path"] = str(self.folder)
+        meta.setdefault("name", self.folder.name)
+        meta["units"] = {**self.units, "t": "s", "gyr": "rad/s", "acc": "m/s^2", "mag": self.mag_unit}
+        meta.setdefault("frames", {"body": "FRD", "nav": "NED"})
+        meta.setdefault("position_known", bool(has_pos))
+        if not has_mag:
+            _util.add_note(meta, "no mag.csv: no magnetometer stream")
+        for n in csv_notes:
+            _util.add_note(meta, n)
+        return meta
 
-    meta = dict(meta)
-    meta.setdefault("source", "native")
-    meta["format"] = "native"
-    meta["path"] = str(folder)
-    meta.setdefault("name", folder.name)
-    meta["units"] = {**units, "t": "s", "gyr": "rad/s", "acc": "m/s^2", "mag": mag_unit}
-    meta.setdefault("frames", {"body": "FRD", "nav": "NED"})
+
+def read_native(path) -> SensorLog:
+    """Read a native-format folder (or the path of its ``imu.csv``) into a sanitized :class:`SensorLog`."""
+    f = _Folder(path)
+    csv_notes: list[str] = []  # what the CSV reader had to say (a last line cut short)
+    imu = f.imu(*_util.read_numeric_csv(f.imu_path, notes=csv_notes))
+    mag = f.mag(*_util.read_numeric_csv(f.mag_path, notes=csv_notes)) if f.mag_path.exists() else None
+    gps = f.gps(*_util.read_numeric_csv(f.gps_path, notes=csv_notes)) if f.gps_path.exists() else None
+    reference = _read_reference(f.ref_path, f.t_scale, csv_notes) if f.ref_path.exists() else None
     has_pos = gps is not None or (reference is not None and reference.has_position)
-    meta.setdefault("position_known", bool(has_pos))
-    if mag is None:
-        _util.add_note(meta, "no mag.csv: no magnetometer stream")
-    for n in csv_notes:
-        _util.add_note(meta, n)
+    meta = f.log_meta(has_mag=mag is not None, has_pos=has_pos, csv_notes=csv_notes)
     log = SensorLog(imu=imu, mag=mag, gps=gps, reference=reference, meta=meta)
-    return sanitize_files(log, folder)
+    return sanitize_files(log, f.folder)
+
+
+class NativeSlices:
+    """A native log read one time slice at a time, for logs too long to hold in memory
+    (``mponav run`` on hours of 100 Hz data): iterate to get sanitized :class:`SensorLog`
+    slices of at most ``rows`` IMU rows each, with the magnetometer and GPS rows up to the
+    slice's last IMU time.  ``reference.csv`` is not read (running an estimator never needs
+    it).
+
+    Each slice after the first starts with the previous slice's last IMU sample (its row 0,
+    already estimated: it tells the kernels where the new measurements start, and lets
+    :func:`mponav.log.sanitize` check the timestamps across the join).  The checks, errors
+    and notes are :func:`mponav.log.sanitize`'s on each slice; whole-log statistics (the
+    accelerometer's median norm, the median time step that defines a gap) are then of the
+    slice.  ``notes`` collects every note once (the CSV reader's at the end); ``counts`` the
+    samples dropped per kind and stream, summed over the slices; ``rows_read`` the IMU rows
+    so far; ``nan_rows`` the IMU rows dropped for their values (``mponav run`` writes a NaN
+    row for each); once read through, ``leftover`` the magnetometer and GPS rows after the
+    IMU's last sample (``(stream, line numbers)`` or None)."""
+
+    def __init__(self, path, rows: int):
+        if rows < 2:
+            raise ValueError(f"rows: a slice needs at least 2 IMU rows, got {rows}")
+        self.f = _Folder(path)
+        self.rows = int(rows)
+        self.notes: list[str] = []
+        self.counts: dict[str, dict[str, int]] = {}
+        self.rows_read = 0
+        self.nan_rows = 0
+        self.leftover: dict = {}  # stream -> (rows after the IMU's end, their lines) or None
+        self._csv_notes: list[str] = []
+        gps = None
+        if self.f.gps_path.exists():  # 1 Hz: small enough to read whole
+            names, d = _util.read_numeric_csv(self.f.gps_path, notes=self._csv_notes)
+            gps = self.f.gps(names, d)
+            self._gps_lines = np.asarray(_util.data_line_numbers(self.f.gps_path)[: len(d)])
+        self._gps = gps
+        has_mag = self.f.mag_path.exists()
+        self.meta = self.f.log_meta(has_mag=has_mag, has_pos=gps is not None, csv_notes=[])
+
+    @property
+    def folder(self) -> Path:
+        return self.f.folder
+
+    def __iter__(self):
+        f = self.f
+        imu_blocks = _util.iter_numeric_csv(f.imu_path, self.rows, notes=self._csv_notes)
+        companions = {}
+        if f.mag_path.exists():
+            companions["mag"] = _Companion(
+                (f.mag(names, d), lines)
+                for names, d, lines in _util.iter_numeric_csv(f.mag_path, self.rows,
+                                                              notes=self._csv_notes))
+        if self._gps is not None:
+            companions["gps"] = _Companion(iter([(self._gps, self._gps_lines)]))
+        carry: dict = {}  # stream -> its last sanitized row (a one-row stream)
+        for names, d, lines in imu_blocks:
+            imu = f.imu(names, d)
+            if "imu" in carry:  # led by the last row already used
+                imu, lines = _join(carry["imu"], imu), np.r_[-1, lines]
+            # the IMU first: the other streams' rows go to the slice up to its last sample
+            parts = {"imu": (imu, lines)}
+            log = self._sanitized(parts, {k: v for k, v in carry.items() if k == "imu"},
+                                  first=not carry)
+            self.nan_rows += len(log.meta.get("imu_dropped_t") or [])
+            t_last = float(log.imu.t[-1])
+            # the kept rows' lines (sanitize left the times increasing, the first of equal ones)
+            parts["imu"] = (log.imu, lines[np.searchsorted(imu.t, log.imu.t, side="left")])
+            for name, comp in companions.items():
+                got = comp.take(t_last)
+                if got is not None:
+                    parts[name] = got
+            led = {name: row for name, row in carry.items() if name in parts and name != "imu"}
+            for name, row in led.items():
+                s, ln = parts[name]
+                parts[name] = (_join(row, s), np.r_[-1, ln])
+            if len(parts) > 1:  # (the IMU again: sanitize changes nothing it made)
+                log = self._sanitized(parts, led, first=False, meta=log.meta)
+            self.rows_read += len(d)
+            new_carry = {"imu": _last_row(log.imu)}
+            for name in companions:
+                s = getattr(log, name)
+                if s is not None and len(s):
+                    new_carry[name] = _last_row(s)
+                elif name in carry:
+                    new_carry[name] = carry[name]
+                if s is not None and len(s) and name in led:  # the previous slice used it
+                    setattr(log, name, s.subset(np.arange(1, len(s))) if len(s) > 1 else None)
+            carry = new_carry
+            yield log
+        # rows after the IMU's last sample: no slice uses them (nor does a whole-log run)
+        self.leftover = {name: comp.take(np.inf) for name, comp in companions.items()}
+        for note in self._csv_notes:
+            self._note(note)
+
+    def _sanitized(self, parts: dict, led: dict, first: bool, meta=None) -> SensorLog:
+        """One slice through :func:`mponav.log.sanitize`, its rows named by their file line;
+        what it dropped added to :attr:`counts` and :attr:`notes` (``meta``: of the slice's
+        IMU part, already sanitized and counted)."""
+        if meta is None:
+            meta = {k: v for k, v in self.meta.items() if k != "notes"}
+            before = {}
+        else:
+            meta = dict(meta)
+            before = {key: dict(meta.get(key) or {}) for key in _COUNT_KEYS}
+        streams = {k: v[0] for k, v in parts.items()}
+        lines = {k: v[1] for k, v in parts.items()}
+
+        def row_name(stream: str, i: int) -> str:
+            no = int(lines[stream][i])
+            return f"line {no}" if no > 0 else "the previous slice's last row"
+
+        log = SensorLog(imu=streams["imu"], mag=streams.get("mag"), gps=streams.get("gps"),
+                        reference=None, meta=meta)
+        try:
+            log = sanitize(log, self.folder, row_name=row_name)
+        except LogFormatError as e:
+            for stream, fname in _STREAM_FILES.items():
+                if e.problem.startswith(f"{stream} stream"):
+                    raise LogFormatError(self.folder / fname, e.problem) from None
+            raise
+        for name, row in led.items():  # sanitize keeps the first of equal timestamps
+            s = getattr(log, name)
+            if s is None or not len(s) or s.t[0] != row.t[0]:
+                raise LogFormatError(self.folder / _STREAM_FILES[name],
+                                     "the row that joins two slices was dropped")
+        for key in _COUNT_KEYS:
+            for stream, k in (log.meta.get(key) or {}).items():
+                k = int(k) - int(before.get(key, {}).get(stream, 0))
+                if k:
+                    c = self.counts.setdefault(key, {})
+                    c[stream] = c.get(stream, 0) + k
+        if first:
+            for note in self.meta.get("notes") or []:
+                self._note(note)
+        for note in log.meta.get("notes") or []:
+            self._note(note)
+        return log
+
+    def _note(self, note: str) -> None:
+        if note not in self.notes:
+            self.notes.append(note)
+
+
+_COUNT_KEYS = ("skipped_samples", "duplicate_samples", "out_of_order_samples", "implausible_samples")
+
+
+def _last_row(s):
+    return s.subset(np.arange(len(s.t) - 1, len(s.t)))
+
+
+def _join(a, b):
+    """Stream ``a`` followed by stream ``b`` (the same kind)."""
+    import dataclasses
+
+    out = {}
+    for fld in dataclasses.fields(a):
+        x, y = getattr(a, fld.name), getattr(b, fld.name)
+        if isinstance(x, np.ndarray):
+            out[fld.name] = np.concatenate([x, y])
+        elif isinstance(x, dict):
+            out[fld.name] = {k: np.concatenate([x[k], y[k]]) for k in x}
+        else:
+            out[fld.name] = x
+    return type(a)(**out)
+
+
+class _Companion:
+    """The magnetometer or GPS rows of a native log handed out slice by slice:
+    :meth:`take` gives ``(stream, line numbers)`` of the rows up to a slice's last IMU time
+    (in file order, up to the first later row), or None."""
+
+    def __init__(self, blocks):
+        self._blocks = blocks
+        self._buf = None  # (stream, line numbers) not handed out yet
+        self._done = False
+
+    def _more(self) -> bool:
+        if self._done:
+            return False
+        try:
+            s, lines = next(self._blocks)
+        except StopIteration:
+            self._done = True
+            return False
+        self._buf = (s, lines) if self._buf is None else (
+            _join(self._buf[0], s), np.r_[self._buf[1], lines])
+        return True
+
+    def take(self, t_last: float):
+        while self._buf is None or not (self._buf[0].t[-1] > t_last):
+            if not self._more():
+                break
+        if self._buf is None:
+            return None
+        s, lines = self._buf
+        later = np.flatnonzero(~(s.t <= t_last))
+        k = int(later[0]) if len(later) else len(s.t)
+        if k == 0:
+            return None
+        self._buf = (s.subset(np.arange(k, len(s.t))), lines[k:]) if k < len(s.t) else None
+        return s.subset(np.arange(k)), lines[:k]
 
 
 def sanitize_files(log: SensorLog, folder: Path) -> SensorLog:
