@@ -5,7 +5,9 @@ once; a longer log is that hour repeated back to back with the times shifted (wr
 block by row block, so making it needs no more memory than the hour; the joins are
 attitude jumps the filter rides through, which does not matter for memory).  Each log is
 run by ``mponav run LOG --method M --out est.csv`` in a child process, whose peak resident
-memory comes from ``os.wait4`` (the kernel's ``ru_maxrss``).
+memory comes from ``os.wait4`` (the kernel's ``ru_maxrss``), after a short run that
+compiles the kernels.  A log of more than ``--chunk-rows`` (500 000) IMU rows is read,
+estimated and written slice by slice; the hour (360 000 rows) is read whole.
 
     python3 benchmarks/bench_memory.py [--hours 1,24] [--method ekf]
 
@@ -66,7 +68,14 @@ def main(argv=None) -> int:
         base = tmp / "h1"
         if not (base / "imu.csv").is_file():
             write_native(simulate("car", seed=0, duration_s=3600.0), base, overwrite=True)
-        print(f"method {a.method}; simulated car hour repeated; peak RSS of `mponav run`")
+        # compile (or load) the kernels first: a compile inside a measured run adds LLVM's
+        # few hundred MiB to its peak, which says nothing about the log's length
+        warm = tmp / "warm"
+        write_native(simulate("car", seed=0, duration_s=20.0), warm, overwrite=True)
+        _run([sys.executable, "-m", "mponav", "-q", "run", str(warm), "--method", a.method,
+              "--out", str(tmp / "warm.csv")])
+        print(f"method {a.method}; simulated car hour repeated; peak RSS of `mponav run` "
+              "(kernels compiled beforehand)")
         print(f"{'log':>6} {'IMU rows':>10} {'imu.csv MiB':>12} {'peak RSS MiB':>13} {'wall s':>8}")
         peaks = {}
         for h in hours:

@@ -109,6 +109,19 @@ G_MN_USED = 45  # 3: the field in NED the design used (0: none known, heading-on
 G_MAG_ROW = 48  # 1 when the design's heading row has the field's tilt terms (mag_heading_only off)
 G_WORK = 49  # 6: work buffer of the corrections; holds the last δx applied
 GAIN_STATE_SIZE = 55
+#: the slots that say which design is in use (what :func:`mpo_needs_gain` compares with)
+_DESIGN_SLOTS = np.r_[G_FN_USED : G_FN_USED + 3, G_COURSE_USED, G_HC_USED : G_HC_USED + 2,
+                      G_MAG_USED, G_REST_USED, G_MARGIN_USED, G_REF_USED, G_BETA_USED,
+                      G_REF_CS_USED : G_REF_CS_USED + 2, G_KEY_USED : G_KEY_USED + 7,
+                      G_MN_USED : G_MN_USED + 3, G_MAG_ROW]
+#: the designs an MPO keeps for reuse, most recently used first
+#: (:meth:`MpoAhrs._update_gain`): a vehicle that banks into and out of turns, stops and
+#: starts, or gains and loses the course comes back to designs it made before
+DESIGN_CACHE_SIZE = 32
+#: ... and reuses one only while the linearisation is within this fraction of the recompute
+#: thresholds of it: a new design is exact where it is made and holds over the whole
+#: threshold, a kept one may already be near the edge of its own
+DESIGN_REUSE_FRACTION = 0.25
 
 #: reference direction of the yaw-aligned design key
 REF_NONE = 0.0
@@ -660,6 +673,8 @@ class MpoAhrs:
         self.gain_seconds = 0.0
         self.last_gain_info = None
         self.cond_max = 0.0
+        self.designs: list = []  # (design slots, L̃) kept for reuse, most recent first
+        self.designs_reused = 0
 
     def _schedule_array(self, imu_dt, mag_dt, gps_dt):
         mp = np.zeros(MP_SIZE)
@@ -679,6 +694,12 @@ class MpoAhrs:
         return mp
 
     def _update_gain(self, params_used: MpoParams) -> None:
+        """A gain for the linearisation now: a kept design that :func:`mpo_needs_gain`
+        accepts for it (the test that decides when a design is made also decides when an
+        earlier one still holds: the same thresholds on the same yaw-aligned invariants, the
+        same margin, the same channels), else a new design, kept for later."""
+        if self._reuse_design():
+            return
         s, gs, mp = self.state, self.gain_state, self._mp
         C = model.dcm_from_quat(s[core.S_Q : core.S_Q + 4])
         f_n = gs[G_FN_NOW : G_FN_NOW + 3].copy()
@@ -713,6 +734,30 @@ class MpoAhrs:
         gs[G_ROT + 1] = 0.0
         gs[G_VALID] = 1.0
         gs[G_N_RECOMPUTE] += 1.0
+        self.designs.insert(0, (gs[_DESIGN_SLOTS].copy(), self.Lt))
+        del self.designs[DESIGN_CACHE_SIZE:]
+
+    def _reuse_design(self) -> bool:
+        """Put the first kept design that :func:`mpo_needs_gain` accepts now in use (and
+        first in the list); False, with the gain state as it was, when none does."""
+        gs = self.gain_state
+        was, rot = gs[_DESIGN_SLOTS].copy(), gs[G_ROT : G_ROT + 2].copy()
+        mp = self._mp.copy()
+        f = DESIGN_REUSE_FRACTION
+        mp[M_NORM_TOL] *= f
+        mp[M_MARGIN_TOL] *= f
+        mp[M_ANGLE] = math.atan(f * math.tan(mp[M_ANGLE]))  # the rows compare tan(angle)
+        for i, (used, Lt) in enumerate(self.designs):
+            gs[_DESIGN_SLOTS] = used
+            gs[G_ROT], gs[G_ROT + 1] = 1.0, 0.0  # its own frame, until the test aligns it
+            if not mpo_needs_gain(self.state, gs, mp):
+                self.Lt = Lt
+                self.designs.insert(0, self.designs.pop(i))
+                self.designs_reused += 1
+                return True
+        gs[_DESIGN_SLOTS] = was
+        gs[G_ROT : G_ROT + 2] = rot
+        return False
 
     def applied_nav_gain(self) -> np.ndarray:
         """The NED-coordinate gain (6 × 8) the corrections apply now: the stored design
@@ -777,6 +822,7 @@ class MpoAhrs:
         info = {
             "counts": core.counters(self.state),
             "gain_recomputations": int(self.gain_state[G_N_RECOMPUTE]),
+            "gains_reused": self.designs_reused,
             "gain_seconds": self.gain_seconds,
             "cond_Omega_max": self.cond_max,
             "startup_margin": params.startup_margin,
@@ -790,12 +836,15 @@ class MpoAhrs:
         return [cn] if cn else []
 
     def get_state(self):
-        """Everything ``step`` needs to continue (filter state, gain schedule, gain)."""
-        return (self.state.copy(), self.gain_state.copy(), self.Lt.copy(), self._mp.copy())
+        """Everything ``step`` needs to continue (filter state, gain schedule, gain, the
+        designs kept)."""
+        return (self.state.copy(), self.gain_state.copy(), self.Lt.copy(), self._mp.copy(),
+                list(self.designs))
 
     def set_state(self, saved) -> None:
-        s, gs, Lt, mp = saved
+        s, gs, Lt, mp, designs = saved
         self.state, self.gain_state, self.Lt, self._mp = s.copy(), gs.copy(), Lt.copy(), mp.copy()
+        self.designs = list(designs)
 
 
 class MpoPaperAhrs(MpoAhrs):

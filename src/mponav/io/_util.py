@@ -206,6 +206,10 @@ def read_numeric_csv(path, delimiter: str = ",", *, notes: list | None = None) -
     return names, np.array(rows, dtype=float)
 
 
+#: :func:`iter_numeric_csv` turns text lines into numbers this many at a time
+_PARSE_PIECE = 50_000
+
+
 def iter_numeric_csv(path, rows: int, delimiter: str = ",", *, notes: list | None = None):
     """:func:`read_numeric_csv` one block of at most ``rows`` data rows at a time, for files
     too long to hold: yields ``(names, data, line numbers)`` with the same checks, the same
@@ -232,22 +236,36 @@ def iter_numeric_csv(path, rows: int, delimiter: str = ",", *, notes: list | Non
             data, nums = data[:-1], nums[:-1]
         return data, nums
 
-    with open(path, encoding="utf-8-sig", errors="replace") as fh:
-        lines: list[str] = []
-        numbers: list[int] = []
-        for lineno, line in _data_lines(fh, h_index):
-            lines.append(line)
-            numbers.append(lineno)
-            if len(lines) == rows:
-                data, nums = block(lines, numbers)
-                lines, numbers = [], []
-                seen += len(data)
-                yield names, data, nums
-        if lines:
-            data, nums = block(lines, numbers)
-            seen += len(data)
-            if len(data):
-                yield names, data, nums
+    def parts():
+        """Blocks of at most ``rows`` rows, each parsed in pieces: a piece's text lines are
+        freed as soon as they are numbers (a line of text takes ~3× its float64 row)."""
+        piece = min(rows, _PARSE_PIECE)
+        with open(path, encoding="utf-8-sig", errors="replace") as fh:
+            lines: list[str] = []
+            numbers: list[int] = []
+            done: list = []
+            n_done = 0
+            for lineno, line in _data_lines(fh, h_index):
+                lines.append(line)
+                numbers.append(lineno)
+                if len(lines) == piece or n_done + len(lines) == rows:
+                    done.append(block(lines, numbers))
+                    n_done += len(lines)
+                    lines, numbers = [], []
+                    if n_done == rows:
+                        yield done
+                        done, n_done = [], 0
+            if lines:
+                done.append(block(lines, numbers))
+            if done:
+                yield done
+
+    for done in parts():
+        data = np.concatenate([d for d, _ in done]) if len(done) > 1 else done[0][0]
+        nums = np.concatenate([k for _, k in done]) if len(done) > 1 else done[0][1]
+        seen += len(data)
+        if len(data):
+            yield names, data, nums
     _extra_empty_note(path, extra_empty, notes)
     if not seen:
         raise LogFormatError(path, "header only, no data rows")
