@@ -53,3 +53,20 @@ class KalmanState:
 
     def set_state(self, saved) -> None:
         self.state, self.P = saved[0].copy(), saved[1].copy()
+
+
+class SlicedRun:
+    """``run(log)`` as three calls the estimator defines, so that a long log can also run
+    one time slice at a time (:class:`mponav.estimators.chunked.ChunkedRun`): ``begin(log,
+    mag_cal)`` (parameters settled for the log, a fresh state; ``(notes, prepared log)``),
+    ``advance(log, first=0, progress=...)`` (the kernel over the samples from the state it
+    finds; an :class:`Estimate`) and ``end_notes`` (what the whole run says at its end)."""
+
+    def run(self, log, *, progress=False, mag_cal=None) -> Estimate:
+        notes, log = self.begin(log, mag_cal)
+        est = self.advance(log, progress=progress)
+        est.info["notes"] = notes + self._final_notes(est, log)
+        return est
+
+    def _final_notes(self, est: Estimate, log) -> list[str]:
+        return self.end_notes(log)

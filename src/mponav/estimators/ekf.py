@@ -29,7 +29,7 @@ from numba import njit
 from mponav.estimators import ahrs_core as core
 from mponav.estimators import kalman
 from mponav.estimators.ahrs_core import AhrsParams
-from mponav.estimators.base import Estimate, KalmanState
+from mponav.estimators.base import Estimate, KalmanState, SlicedRun
 from mponav.estimators.common import prepare_run, progress_chunks
 from mponav.models.ahrs import dcm_from_quat
 
@@ -228,7 +228,7 @@ def ekf_run_kernel(s, P, p, t, gyr, acc, mag, mag_hi, gps, gps_hi, sat, k0, k1, 
             pd_out[k, i] = P[i, i]
 
 
-class EkfAhrs(KalmanState):
+class EkfAhrs(SlicedRun, KalmanState):
     """EKF AHRS.  Streaming: ``reset()`` then ``step(...)`` per IMU sample; batch: ``run(log)``."""
 
     name = "ekf"
@@ -255,14 +255,7 @@ class EkfAhrs(KalmanState):
                  _gps_rows(gps), _step_saturation(self.params, gyr_b, acc_b))
         return self.state[core.S_Q : core.S_Q + 4].copy()
 
-    def run(self, log, *, progress=False, mag_cal=None) -> Estimate:
-        notes, log = self.begin(log, mag_cal)
-        est = self.advance(log, progress=progress)
-        est.info["notes"] = notes + self.end_notes(log)
-        return est
-
-    # ``run`` in three parts, so that a long log can be run one time slice at a time
-    # (:func:`mponav.estimators.chunked.run_chunked`): the same kernel over the same state.
+    # run() is SlicedRun.run: begin, advance, end_notes
     def begin(self, log, mag_cal=None):
         """Settle the parameters for ``log`` (:func:`prepare_run`) and start from a fresh
         state; returns ``(notes, the prepared log)``."""

@@ -72,6 +72,7 @@ from numba import njit
 from mponav.earth import OMEGA_IE as _OMEGA_IE
 from mponav.errors import ConfigError, MissingStreamError
 from mponav.estimators import course_check as cc
+from mponav.estimators.base import SlicedRun
 from mponav.estimators.course_check import (
     CV_SIZE,
     cv_accumulate,
@@ -879,3 +880,22 @@ def estimate_extra(out: dict) -> dict:
     nav = out["nav"]
     return {"lat": nav[:, 0].copy(), "lon": nav[:, 1].copy(), "alt": nav[:, 2].copy(),
             "v_n": nav[:, 3:6].copy(), "gyro_bias_b": out["bg"], "acc_bias_b": out["ba"]}
+
+
+class InsRun(SlicedRun):
+    """:class:`SlicedRun` of an INS filter: its end of run also counts the GPS fixes
+    refused (screened in ``advance``'s ``info["screened"]``, and the kernel's own) and the
+    leading samples without an estimate."""
+
+    def rejected(self, screened: dict) -> dict:
+        """:func:`all_rejections` of this run."""
+        return all_rejections(self.state, screened)
+
+    def end_notes(self, log, rejected: dict, n_unaligned: int = 0, unaligned_s: float = 0.0
+                  ) -> list[str]:
+        """:func:`end_notes` of this run."""
+        return end_notes(self.state, self._p, log, rejected, n_unaligned, unaligned_s)
+
+    def _final_notes(self, est, log) -> list[str]:
+        est.info["rejected"] = self.rejected(est.info.pop("screened"))
+        return self.end_notes(log, est.info["rejected"], *unaligned_lead(est.t, est.q_wxyz))

@@ -256,7 +256,7 @@ def ins_ekf_kernel(s, P, p, t, gyr, acc, mag, mag_hi, gps, gps_hi, k0, k1,
                 pd_out[k, i] = P[i, i]
 
 
-class InsEkf(KalmanState):
+class InsEkf(core.InsRun, KalmanState):
     """INS/GPS EKF.  Streaming: ``reset()`` then ``step(...)`` per IMU sample; batch:
     ``run(log)`` (the same kernel)."""
 
@@ -292,16 +292,7 @@ class InsEkf(KalmanState):
             return np.full(10, np.nan)
         return self.state[core.S_NAV : core.S_NAV + 10].copy()
 
-    def run(self, log, *, progress=False, mag_cal=None) -> Estimate:
-        notes, log = self.begin(log, mag_cal)
-        est = self.advance(log, progress=progress)
-        est.info["rejected"] = self.rejected(est.info.pop("screened"))
-        est.info["notes"] = notes + self.end_notes(log, est.info["rejected"],
-                                                   *core.unaligned_lead(est.t, est.q_wxyz))
-        return est
-
-    # ``run`` in three parts, so that a long log can be run one time slice at a time
-    # (:func:`mponav.estimators.chunked.run_chunked`): the same kernel over the same state.
+    # run() is SlicedRun.run: begin, advance, end_notes (ins_core.InsRun)
     def begin(self, log, mag_cal=None):
         """Check ``log``, settle the parameters for it (:func:`prepare_run`) and start from a
         fresh state; returns ``(notes, the prepared log)``."""
@@ -335,12 +326,3 @@ class InsEkf(KalmanState):
                      gps_k=np.where(gk >= 0, gk - first, gk))
         return Estimate(self.name, t[first:], out["q"][first:], runtime, extra=extra,
                         info={"counts": core.counters(s), "screened": rejected})
-
-    def rejected(self, screened: dict) -> dict:
-        """:func:`mponav.estimators.ins_core.all_rejections` of this run."""
-        return core.all_rejections(self.state, screened)
-
-    def end_notes(self, log, rejected: dict, n_unaligned: int = 0, unaligned_s: float = 0.0
-                  ) -> list[str]:
-        """:func:`mponav.estimators.ins_core.end_notes` of this run."""
-        return core.end_notes(self.state, self._p, log, rejected, n_unaligned, unaligned_s)

@@ -64,7 +64,7 @@ from mponav.errors import ConfigError
 from mponav.estimators import ahrs_core as core
 from mponav.estimators import kalman
 from mponav.estimators.ahrs_core import AhrsParams
-from mponav.estimators.base import Estimate
+from mponav.estimators.base import Estimate, SlicedRun
 from mponav.estimators.common import prepare_run, progress_chunks
 from mponav.models import ahrs as model
 
@@ -644,7 +644,7 @@ def rotated_nav_gain(Lt, cos_b, sin_b) -> np.ndarray:
     return B @ np.asarray(Lt, float) @ M.T
 
 
-class MpoAhrs:
+class MpoAhrs(SlicedRun):
     """MPO AHRS.  Streaming: ``reset(...)`` then ``step(...)``; batch: ``run(log)``."""
 
     name = "mpo"
@@ -778,14 +778,7 @@ class MpoAhrs:
                  _step_saturation(self.params.ahrs, gyr_b, acc_b))
         return self.state[core.S_Q : core.S_Q + 4].copy()
 
-    def run(self, log, *, progress=False, mag_cal=None) -> Estimate:
-        notes, log = self.begin(log, mag_cal)
-        est = self.advance(log, progress=progress)
-        est.info["notes"] = notes + self.end_notes(log)
-        return est
-
-    # ``run`` in three parts, so that a long log can be run one time slice at a time
-    # (:func:`mponav.estimators.chunked.run_chunked`): the same kernel over the same state.
+    # run() is SlicedRun.run: begin, advance, end_notes
     def begin(self, log, mag_cal=None):
         """Settle the parameters for ``log`` (:func:`prepare_run`), the nominal sampling
         intervals of the design from its samples, a fresh state; returns ``(notes, the
