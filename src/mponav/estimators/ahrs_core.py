@@ -7,6 +7,15 @@ here is shared, and the model equations themselves live in :mod:`mponav.models.a
 
 State and parameters are flat float64 arrays (numba kernels take them as they are); the
 index constants below name every slot, and :class:`AhrsParams` builds the parameter array.
+
+The steps the EKF's batch loop runs per sample have in-place forms (``*_into``: results
+into arrays the caller owns, no temporary array, no BLAS call on 3×3 matrices) of which
+the original functions are thin wrappers with the same results.  They are written so that
+numba keeps no reference counts on their arrays either (otherwise two atomic operations
+per array and call): parameters read before any branch, no array whose last use is inside
+a branch, no early return from an inlined helper, and NumPy's rule for a division by zero
+(``error_model="numpy"``, where every divisor is checked nonzero first) so that no
+exception path exists.  ``tests/test_ahrs_fast_kernels.py`` holds them to the originals.
 """
 
 from __future__ import annotations
@@ -30,15 +39,19 @@ from mponav.estimators.course_check import (
     cv_reset,
 )
 from mponav.models.ahrs import (
-    course_innovation,
+    course_innovation_into,
     dcm_from_quat,
-    gravity_measurement,
+    dcm_from_quat_into,
+    gravity_measurement_into,
     initial_attitude,
-    inject_error,
-    mag_heading_innovation,
-    propagate_attitude,
+    inject_attitude_t,
+    mag_heading_innovation_into,
+    propagate_attitude_t,
     rotate_yaw,
+    wrap,
+    x_axis_heading_t,
 )
+from mponav.models.small import cross3, mat3_vec, mat3t_vec, norm3
 
 # ---- state slots -------------------------------------------------------------------------
 S_Q = 0  # q_wxyz, 4
@@ -423,17 +436,47 @@ def core_init(s, p, t, gyr_b, acc_b, mags, gps, sat):
 
 
 @njit(cache=True)
+def core_propagate_into(s, t, gyr_b, C_nb):
+    """:func:`core_propagate` with ``C_nb`` (3, 3) written in place: returns ``dt``."""
+    dt = t - s[S_T]
+    q = propagate_attitude_t(s[S_Q], s[S_Q + 1], s[S_Q + 2], s[S_Q + 3], s[S_GYR] - s[S_B],
+                             s[S_GYR + 1] - s[S_B + 1], s[S_GYR + 2] - s[S_B + 2], dt)
+    s[S_Q], s[S_Q + 1], s[S_Q + 2], s[S_Q + 3] = q
+    s[S_T] = t
+    for i in range(3):
+        s[S_GYR + i] = gyr_b[i]
+    dcm_from_quat_into(C_nb, q[0], q[1], q[2], q[3])
+    return dt
+
+
+@njit(cache=True)
 def core_propagate(s, t, gyr_b):
     """Attitude from the previous sample time to ``t`` with the previous gyro sample.
 
     Returns ``(dt, C_nb)`` after the step."""
-    dt = t - s[S_T]
-    omega = s[S_GYR : S_GYR + 3] - s[S_B : S_B + 3]
-    q = propagate_attitude(s[S_Q : S_Q + 4].copy(), omega, dt)
-    s[S_Q : S_Q + 4] = q
-    s[S_T] = t
-    s[S_GYR : S_GYR + 3] = gyr_b
-    return dt, dcm_from_quat(q)
+    C = np.empty((3, 3))
+    dt = core_propagate_into(s, t, gyr_b, C)
+    return dt, C
+
+
+@njit(cache=True, inline="always")
+def state_dcm(s, C_nb):
+    """``C_nb ← `` the DCM of the state's attitude."""
+    dcm_from_quat_into(C_nb, s[S_Q], s[S_Q + 1], s[S_Q + 2], s[S_Q + 3])
+
+
+@njit(cache=True)
+def core_saturation_into(s, sat, prev):
+    """:func:`core_saturation` with ``prev`` (3) written in place: returns ``ended``."""
+    p0, p1, p2 = s[S_GYR_SAT], s[S_GYR_SAT + 1], s[S_GYR_SAT + 2]
+    s0, s1, s2 = sat[0], sat[1], sat[2]
+    prev[0], prev[1], prev[2] = p0, p1, p2
+    s[S_GYR_SAT], s[S_GYR_SAT + 1], s[S_GYR_SAT + 2] = s0, s1, s2
+    was = p0 > 0.0 or p1 > 0.0 or p2 > 0.0
+    now = s0 > 0.0 or s1 > 0.0 or s2 > 0.0
+    s[S_N_GYR_SAT] += 1.0 if now else 0.0
+    s[S_SAT_RECOVER] = SAT_RECOVER_TILT if was else s[S_SAT_RECOVER]
+    return was and not now
 
 
 @njit(cache=True)
@@ -442,15 +485,9 @@ def core_saturation(s, sat):
     (4,), a row of :func:`stream_arrays`' array).  Returns ``(prev, ended)``: the |rate|
     per saturated axis of the sample that was just propagated over (zeros: none) and True
     when that sample was saturated and this one is not (a saturated run ended at ``S_T``)."""
-    prev = s[S_GYR_SAT : S_GYR_SAT + 3].copy()
-    was = prev[0] > 0.0 or prev[1] > 0.0 or prev[2] > 0.0
-    now = sat[0] > 0.0 or sat[1] > 0.0 or sat[2] > 0.0
-    s[S_GYR_SAT : S_GYR_SAT + 3] = sat[0:3]
-    if now:
-        s[S_N_GYR_SAT] += 1.0
-    if was:
-        s[S_SAT_RECOVER] = SAT_RECOVER_TILT
-    return prev, was and not now
+    prev = np.empty(3)
+    ended = core_saturation_into(s, sat, prev)
+    return prev, ended
 
 
 @njit(cache=True)
@@ -462,47 +499,68 @@ def sat_tilt_back(s, next_state):
 
 @njit(cache=True)
 def saturated(prev):
-    return prev[0] > 0.0 or prev[1] > 0.0 or prev[2] > 0.0
+    a, b, c = prev[0], prev[1], prev[2]
+    return a > 0.0 or b > 0.0 or c > 0.0
 
 
 @njit(cache=True)
 def core_gps_fix(s, t_fix, v_n, C_nb):
     """Remember a GPS velocity fix for the acceleration compensation."""
-    s[S_VN_PREV : S_VN_PREV + 3] = s[S_VN_FIX : S_VN_FIX + 3]
+    for i in range(3):
+        s[S_VN_PREV + i] = s[S_VN_FIX + i]
+        s[S_VN_FIX + i] = v_n[i]
     s[S_T_FIX_PREV] = s[S_T_FIX]
-    s[S_VN_FIX : S_VN_FIX + 3] = v_n
     s[S_T_FIX] = t_fix
-    s[S_VB_FIX : S_VB_FIX + 3] = C_nb.T @ v_n
+    s[S_VB_FIX], s[S_VB_FIX + 1], s[S_VB_FIX + 2] = mat3t_vec(C_nb, v_n[0], v_n[1], v_n[2])
     s[S_N_FIX] += 1.0
+
+
+@njit(cache=True, inline="always")
+def vehicle_acceleration_into(s, mode, timeout, t, C_nb, w0, w1, w2, a_n):
+    """:func:`vehicle_acceleration_n` with the parameters ``acc_compensation`` (``mode``,
+    as in ``P_ACC_COMP``) and ``gps_timeout_s`` given, at the body rate ``(w0, w1, w2)``,
+    into ``a_n`` (3).
+
+    Everything is read and both models' rotations computed first, the choice made on
+    scalars, then ``a_n`` written: no array dies inside a branch (numba would keep it
+    reference-counted)."""
+    along_x = moving_along_x(s)
+    t_fix, dtf = s[S_T_FIX], s[S_T_FIX] - s[S_T_FIX_PREV]
+    fresh = not t - t_fix > timeout and np.isfinite(s[S_VN_FIX])
+    vx, vy, vz = s[S_VB_FIX], s[S_VB_FIX + 1], s[S_VB_FIX + 2]
+    d0, d1, d2 = (s[S_VN_FIX] - s[S_VN_PREV], s[S_VN_FIX + 1] - s[S_VN_PREV + 1],
+                  s[S_VN_FIX + 2] - s[S_VN_PREV + 2])
+    speed_prev = norm3(s[S_VN_PREV], s[S_VN_PREV + 1], s[S_VN_PREV + 2])
+    c0, c1, c2 = cross3(w0, w1, w2, vx, vy, vz)
+    r0, r1, r2 = mat3_vec(C_nb, c0, c1, c2)  # C_nb (ω × v_b)
+    u0, u1, u2 = mat3_vec(C_nb, vx, vy, vz)  # C_nb v_b
+    a0, a1, a2 = 0.0, 0.0, 0.0
+    if mode == 3.0:  # auto: the body-velocity model holds only for motion along body x
+        mode = 1.0 if along_x else 2.0
+    have_prev = dtf < timeout
+    if mode == 0.0 or not fresh:
+        pass
+    elif mode == 2.0:
+        if have_prev and dtf > 0:
+            a0, a1, a2 = d0 / dtf, d1 / dtf, d2 / dtf
+    else:
+        # body-velocity: v_n(t) = C_nb v_b(fix)  ->  a_n = C_nb (ω × v_b) + (d|v|/dt) v̂_n
+        a0, a1, a2 = r0, r1, r2
+        speed = norm3(vx, vy, vz)
+        if have_prev and dtf > 0 and speed > 0.5:
+            a_t = (speed - speed_prev) / dtf
+            a0 += a_t * u0 / speed
+            a1 += a_t * u1 / speed
+            a2 += a_t * u2 / speed
+    a_n[0], a_n[1], a_n[2] = a0, a1, a2
 
 
 @njit(cache=True)
 def vehicle_acceleration_n(s, p, t, C_nb, omega_b):
     """Vehicle acceleration in NED from the GPS velocity (0 when there is none or it is stale)."""
-    a_n = np.zeros(3)
-    mode = p[P_ACC_COMP]
-    if mode == 3.0:  # auto: the body-velocity model holds only for motion along body x
-        mode = 1.0 if moving_along_x(s) else 2.0
-    if mode == 0.0 or t - s[S_T_FIX] > p[P_GPS_TIMEOUT] or not np.isfinite(s[S_VN_FIX]):
-        return a_n
-    have_prev = s[S_T_FIX] - s[S_T_FIX_PREV] < p[P_GPS_TIMEOUT]
-    dtf = s[S_T_FIX] - s[S_T_FIX_PREV]
-    if mode == 2.0:
-        if have_prev and dtf > 0:
-            a_n = (s[S_VN_FIX : S_VN_FIX + 3] - s[S_VN_PREV : S_VN_PREV + 3]) / dtf
-        return a_n
-    # body-velocity: v_n(t) = C_nb v_b(fix)  ->  a_n = C_nb (ω × v_b) + (d|v|/dt) v̂_n
-    v_b = s[S_VB_FIX : S_VB_FIX + 3]
-    wxv = np.empty(3)
-    wxv[0] = omega_b[1] * v_b[2] - omega_b[2] * v_b[1]
-    wxv[1] = omega_b[2] * v_b[0] - omega_b[0] * v_b[2]
-    wxv[2] = omega_b[0] * v_b[1] - omega_b[1] * v_b[0]
-    a_n = C_nb @ wxv
-    speed = math.sqrt(v_b[0] ** 2 + v_b[1] ** 2 + v_b[2] ** 2)
-    if have_prev and dtf > 0 and speed > 0.5:
-        vp = s[S_VN_PREV : S_VN_PREV + 3]
-        a_t = (speed - math.sqrt(vp[0] ** 2 + vp[1] ** 2 + vp[2] ** 2)) / dtf
-        a_n += a_t * (C_nb @ v_b) / speed
+    a_n = np.empty(3)
+    vehicle_acceleration_into(s, p[P_ACC_COMP], p[P_GPS_TIMEOUT], t, C_nb, omega_b[0],
+                              omega_b[1], omega_b[2], a_n)
     return a_n
 
 
@@ -514,24 +572,33 @@ def core_acc_ready(s, p, acc_b, acc_sat):
     if acc_sat > 0.0:
         s[S_N_ACC_SAT] += 1.0
         return False
-    s[S_ACC_SUM : S_ACC_SUM + 3] += acc_b
-    s[S_GYR_SUM : S_GYR_SUM + 3] += s[S_GYR : S_GYR + 3]
+    for i in range(3):
+        s[S_ACC_SUM + i] += acc_b[i]
+        s[S_GYR_SUM + i] += s[S_GYR + i]
     s[S_ACC_N] += 1.0
     return s[S_ACC_N] >= p[P_ACC_EVERY]
 
 
-@njit(cache=True)
-def gravity_innovation(s, p, t, C_nb):
-    """Averaged accelerometer minus its prediction: ``(ν (3), H (3×6), σ² per axis, dt, f_n)``."""
-    f_b = s[S_ACC_SUM : S_ACC_SUM + 3] / s[S_ACC_N]
-    s[S_ACC_SUM : S_ACC_SUM + 3] = 0.0
+@njit(cache=True, error_model="numpy")
+def gravity_innovation_into(s, p, t, C_nb, nu, H, f_n, f_b):
+    """:func:`gravity_innovation` into ``nu`` (3), ``H`` (3, 6) and ``f_n`` (3), with
+    ``f_b`` (3) work: returns ``(σ², dt)``."""
+    # the parameters first, before any branch or loop, and every other array used to the
+    # end: numba then keeps no reference counts (see ``ekf_run_kernel``)
+    comp, timeout, sig_v, g = p[P_ACC_COMP], p[P_GPS_TIMEOUT], p[P_CV_SIGV], p[P_G]
+    tau, tilt_only = p[P_ACC_LP_TAU], p[P_GRAV_YAW] == 0.0
+    sig_acc, adapt = p[P_SIG_ACC], p[P_ACC_ADAPT]
+    undecided = cv_decided(s[S_CV : S_CV + CV_SIZE]) == 0.0
+    n = s[S_ACC_N]
+    for i in range(3):
+        f_b[i] = s[S_ACC_SUM + i] / n
+        s[S_ACC_SUM + i] = 0.0
     s[S_ACC_N] = 0.0
     dt = t - s[S_ACC_T]
-    s[S_ACC_T] = t
-    omega = s[S_GYR : S_GYR + 3] - s[S_B : S_B + 3]
-    f_n = vehicle_acceleration_n(s, p, t, C_nb, omega)
+    vehicle_acceleration_into(s, comp, timeout, t, C_nb, s[S_GYR] - s[S_B],
+                              s[S_GYR + 1] - s[S_B + 1], s[S_GYR + 2] - s[S_B + 2], f_n)
     sig_extra = 0.0
-    if p[P_ACC_COMP] == 3.0 and cv_decided(s[S_CV : S_CV + CV_SIZE]) == 0.0:
+    if comp == 3.0 and undecided:
         # auto, and the data have not shown yet whether the vehicle moves along its x
         # axis: the heading may be far off (a magnetometer disturbed by a car body), and
         # the GPS acceleration resolved with a wrong heading tilts the estimate.  Leave
@@ -539,32 +606,76 @@ def gravity_innovation(s, p, t, C_nb):
         # (less what the GPS velocity noise alone puts into a difference of two fixes:
         # a slow vehicle's noise is not an acceleration to be afraid of)
         dtf = s[S_T_FIX] - s[S_T_FIX_PREV]
-        noise2 = 4.0 * p[P_CV_SIGV] ** 2 / dtf**2 if dtf > 0.0 else 0.0
+        noise2 = 4.0 * sig_v**2 / dtf**2 if dtf > 0.0 else 0.0
         sig_extra = math.sqrt(max(f_n[0] ** 2 + f_n[1] ** 2 - noise2, 0.0))
         f_n[0] = 0.0
         f_n[1] = 0.0
-    f_n[2] -= p[P_G]
-    if p[P_ACC_LP_TAU] > 0.0:
+    f_n[2] -= g
+    if tau > 0.0:
         # low-pass both sides in NED; apply_correction keeps the measured side consistent
         # with every attitude correction (it is rotated with the estimate)
-        fm_n = C_nb @ f_b
+        fm_n = mat3_vec(C_nb, f_b[0], f_b[1], f_b[2])
         if s[S_LP_INIT] == 0.0 or s[S_SAT_RECOVER] == SAT_RECOVER_TILT:
-            s[S_FLP : S_FLP + 3] = fm_n
-            s[S_PLP : S_PLP + 3] = f_n
+            s[S_FLP], s[S_FLP + 1], s[S_FLP + 2] = fm_n
+            s[S_PLP], s[S_PLP + 1], s[S_PLP + 2] = f_n[0], f_n[1], f_n[2]
             s[S_LP_INIT] = 1.0
         else:
-            a = 1.0 - math.exp(-max(dt, 0.0) / p[P_ACC_LP_TAU])
-            s[S_FLP : S_FLP + 3] += a * (fm_n - s[S_FLP : S_FLP + 3])
-            s[S_PLP : S_PLP + 3] += a * (f_n - s[S_PLP : S_PLP + 3])
-        f_b = C_nb.T @ s[S_FLP : S_FLP + 3]
-        f_n = s[S_PLP : S_PLP + 3].copy()
-    h, H = gravity_measurement(C_nb, f_n, p[P_GRAV_YAW] == 0.0)
-    nu = f_b - h
-    mismatch = math.sqrt(f_b[0] ** 2 + f_b[1] ** 2 + f_b[2] ** 2) - math.sqrt(
-        f_n[0] ** 2 + f_n[1] ** 2 + f_n[2] ** 2
-    )
-    sig = p[P_SIG_ACC] + p[P_ACC_ADAPT] * abs(mismatch) + sig_extra
-    return nu, H, sig * sig, dt, f_n
+            a = 1.0 - math.exp(-max(dt, 0.0) / tau)
+            s[S_FLP] += a * (fm_n[0] - s[S_FLP])
+            s[S_FLP + 1] += a * (fm_n[1] - s[S_FLP + 1])
+            s[S_FLP + 2] += a * (fm_n[2] - s[S_FLP + 2])
+            for i in range(3):
+                s[S_PLP + i] += a * (f_n[i] - s[S_PLP + i])
+        f_b[0], f_b[1], f_b[2] = mat3t_vec(C_nb, s[S_FLP], s[S_FLP + 1], s[S_FLP + 2])
+        for i in range(3):
+            f_n[i] = s[S_PLP + i]
+    gravity_measurement_into(C_nb, f_n, tilt_only, nu, H)  # h into nu
+    for i in range(3):
+        nu[i] = f_b[i] - nu[i]
+    mismatch = norm3(f_b[0], f_b[1], f_b[2]) - norm3(f_n[0], f_n[1], f_n[2])
+    sig = sig_acc + adapt * abs(mismatch) + sig_extra
+    s[S_ACC_T] = t
+    return sig * sig, dt
+
+
+@njit(cache=True)
+def gravity_innovation(s, p, t, C_nb):
+    """Averaged accelerometer minus its prediction: ``(ν (3), H (3×6), σ² per axis, dt, f_n)``."""
+    nu, H, f_n, f_b = np.empty(3), np.empty((3, 6)), np.empty(3), np.empty(3)
+    r, dt = gravity_innovation_into(s, p, t, C_nb, nu, H, f_n, f_b)
+    return nu, H, r, dt, f_n
+
+
+@njit(cache=True, error_model="numpy")
+def mag_innovation_into(s, p, t, C_nb, mag_b, H):
+    """:func:`mag_innovation` with ``H`` (1, 6) written in place: returns
+    ``(ok, ν, σ², dt)``."""
+    # the parameters first, before any branch (numba then keeps no reference counts)
+    learn_n, norm_tol, dip_tol = p[P_MAG_LEARN_N], p[P_MAG_NORM_TOL], p[P_MAG_DIP_TOL]
+    cv_on, beta, sig = p[P_CV_ON], p[P_CV_BETA], p[P_SIG_MAG]
+    nu, mx, my, mz = mag_heading_innovation_into(C_nb, mag_b, p[P_DECL],
+                                                 p[P_MAG_HEADING_ONLY] > 0.0, H)
+    norm = norm3(mx, my, mz)
+    dip = math.atan2(mz, math.sqrt(mx**2 + my**2))
+    t_last = s[S_T_MAG]
+    dt = t - t_last
+    ok = True  # (one exit, and s used after every branch: no reference counting)
+    if s[S_MAG_NREF] < learn_n:
+        k = s[S_MAG_NREF]
+        s[S_MAG_NORM] = norm if k == 0 else (s[S_MAG_NORM] * k + norm) / (k + 1)
+        s[S_MAG_DIP] = dip if k == 0 else (s[S_MAG_DIP] * k + dip) / (k + 1)
+        s[S_MAG_NREF] = k + 1
+    elif (
+        abs(norm / s[S_MAG_NORM] - 1.0) > norm_tol
+        or abs(dip - s[S_MAG_DIP]) > dip_tol
+    ):
+        s[S_N_MAG_DISTURBED] += 1.0
+        ok = False
+    if ok and mag_off_course_at(s, cv_on, beta, nu):
+        s[S_N_MAG_COURSE] += 1.0
+        ok = False
+    s[S_T_MAG] = t if ok else t_last
+    return ok, nu, sig * sig if ok else 0.0, dt
 
 
 @njit(cache=True)
@@ -574,27 +685,9 @@ def mag_innovation(s, p, t, C_nb, mag_b):
     Returns ``(ok, ν, H (1×6), σ², dt)``.  The reference norm and dip are learned from the
     first ``mag_learn_samples`` samples when they were not given (an undisturbed start is
     then assumed, and the estimator says so in its notes)."""
-    nu, H, m_n = mag_heading_innovation(C_nb, mag_b, p[P_DECL], p[P_MAG_HEADING_ONLY] > 0.0)
-    norm = math.sqrt(m_n[0] ** 2 + m_n[1] ** 2 + m_n[2] ** 2)
-    dip = math.atan2(m_n[2], math.sqrt(m_n[0] ** 2 + m_n[1] ** 2))
-    dt = t - s[S_T_MAG]
-    if s[S_MAG_NREF] < p[P_MAG_LEARN_N]:
-        k = s[S_MAG_NREF]
-        s[S_MAG_NORM] = norm if k == 0 else (s[S_MAG_NORM] * k + norm) / (k + 1)
-        s[S_MAG_DIP] = dip if k == 0 else (s[S_MAG_DIP] * k + dip) / (k + 1)
-        s[S_MAG_NREF] = k + 1
-    elif (
-        abs(norm / s[S_MAG_NORM] - 1.0) > p[P_MAG_NORM_TOL]
-        or abs(dip - s[S_MAG_DIP]) > p[P_MAG_DIP_TOL]
-    ):
-        s[S_N_MAG_DISTURBED] += 1.0
-        return False, nu, H, 0.0, dt
-    if mag_off_course(s, p, nu):
-        s[S_N_MAG_COURSE] += 1.0
-        return False, nu, H, 0.0, dt
-    s[S_T_MAG] = t
-    sig = p[P_SIG_MAG]
-    return True, nu, H, sig * sig, dt
+    H = np.empty((1, 6))
+    ok, nu, r, dt = mag_innovation_into(s, p, t, C_nb, mag_b, H)
+    return ok, nu, H, r, dt
 
 
 @njit(cache=True)
@@ -606,9 +699,15 @@ def mag_off_course(s, p, nu):
     and the magnetometer is further than the test's crab tolerance from it, the
     magnetometer is refused, and stays refused (through stops and turns without a course)
     until its heading comes back within that tolerance."""
-    if p[P_CV_ON] == 0.0:
+    return mag_off_course_at(s, p[P_CV_ON], p[P_CV_BETA], nu)
+
+
+@njit(cache=True, inline="always")
+def mag_off_course_at(s, cv_on, beta, nu):
+    """:func:`mag_off_course` with the parameters ``P_CV_ON`` and ``P_CV_BETA`` given."""
+    if cv_on == 0.0:
         return False
-    far = abs(nu) > p[P_CV_BETA]
+    far = abs(nu) > beta
     if not far:
         s[S_MAG_OFF] = 0.0
         return False
@@ -621,9 +720,13 @@ def mag_off_course(s, p, nu):
 def imu_rest_update(s, p, gyr_b, acc_b, dt):
     """Per IMU sample: how long the IMU has looked still (low-passed gyro small, gyro and
     accelerometer close to their low-passes)."""
+    # the inputs read first, before any branch (numba then keeps no reference count on them)
+    g = (gyr_b[0], gyr_b[1], gyr_b[2])
+    f = (acc_b[0], acc_b[1], acc_b[2])
+    th, th_acc = p[P_REST_GYR] ** 2, p[P_REST_ACC] ** 2
     if s[S_RLP_INIT] == 0.0 or not (dt > 0.0) or not math.isfinite(dt):
-        s[S_RLP_G : S_RLP_G + 3] = gyr_b
-        s[S_RLP_A : S_RLP_A + 3] = acc_b
+        s[S_RLP_G], s[S_RLP_G + 1], s[S_RLP_G + 2] = g
+        s[S_RLP_A], s[S_RLP_A + 1], s[S_RLP_A + 2] = f
         s[S_RLP_INIT] = 1.0
         s[S_REST_S] = 0.0
         return
@@ -631,13 +734,12 @@ def imu_rest_update(s, p, gyr_b, acc_b, dt):
     still = True
     g2, dg2, da2 = 0.0, 0.0, 0.0
     for i in range(3):
-        s[S_RLP_G + i] += a * (gyr_b[i] - s[S_RLP_G + i])
-        s[S_RLP_A + i] += a * (acc_b[i] - s[S_RLP_A + i])
+        s[S_RLP_G + i] += a * (g[i] - s[S_RLP_G + i])
+        s[S_RLP_A + i] += a * (f[i] - s[S_RLP_A + i])
         g2 += s[S_RLP_G + i] ** 2
-        dg2 += (gyr_b[i] - s[S_RLP_G + i]) ** 2
-        da2 += (acc_b[i] - s[S_RLP_A + i]) ** 2
-    th = p[P_REST_GYR] ** 2
-    if g2 > th or dg2 > th or da2 > p[P_REST_ACC] ** 2:
+        dg2 += (g[i] - s[S_RLP_G + i]) ** 2
+        da2 += (f[i] - s[S_RLP_A + i]) ** 2
+    if g2 > th or dg2 > th or da2 > th_acc:
         still = False
     s[S_REST_S] = s[S_REST_S] + dt if still else 0.0
 
@@ -646,13 +748,29 @@ def imu_rest_update(s, p, gyr_b, acc_b, dt):
 def at_rest(s, p, t):
     """The vehicle stands still: the IMU has looked still for ``rest_min_s``, and a recent
     GPS, if there is one, shows two consecutive fixes below the rest speed."""
-    if p[P_USE_ZARU] == 0.0 or s[S_REST_S] < p[P_REST_MIN_S]:
-        return False
-    if t - s[S_T_FIX] > 1.5 or s[S_T_FIX] - s[S_T_FIX_PREV] > 1.5:
-        return True  # no recent GPS: the IMU alone
+    # everything read first, then decided (numba reference-counts an array whose last
+    # use is inside a branch)
+    still = p[P_USE_ZARU] != 0.0 and not s[S_REST_S] < p[P_REST_MIN_S]
+    t_fix, t_prev = s[S_T_FIX], s[S_T_FIX_PREV]
     v, w = s[S_VN_FIX : S_VN_FIX + 3], s[S_VN_PREV : S_VN_PREV + 3]
+    v2, w2 = v[0] ** 2 + v[1] ** 2 + v[2] ** 2, w[0] ** 2 + w[1] ** 2 + w[2] ** 2
     lim = p[P_REST_SPEED] ** 2
-    return v[0] ** 2 + v[1] ** 2 + v[2] ** 2 < lim and w[0] ** 2 + w[1] ** 2 + w[2] ** 2 < lim
+    if not still:
+        return False
+    if t - t_fix > 1.5 or t_fix - t_prev > 1.5:
+        return True  # no recent GPS: the IMU alone
+    return v2 < lim and w2 < lim
+
+
+@njit(cache=True)
+def zero_rate_innovation_into(s, p, dt_block, n_block, nu, H):
+    """:func:`zero_rate_innovation` into ``nu`` (3) and ``H`` (3, 6): returns ``σ²``."""
+    for i in range(3):
+        nu[i] = s[S_GYR_SUM + i] / n_block - s[S_B + i]
+        for j in range(6):
+            H[i, j] = 1.0 if j == 3 + i else 0.0
+    sig = max(p[P_ARW] / math.sqrt(max(dt_block, 1e-9)), p[P_ZARU_SIG_MIN])
+    return sig * sig
 
 
 @njit(cache=True)
@@ -660,18 +778,15 @@ def zero_rate_innovation(s, p, dt_block, n_block):
     """Zero-angular-rate update: block-mean gyro minus the bias, ``H = [0, I]``.
 
     Call after :func:`gravity_innovation` has closed the block (it keeps the gyro sum)."""
-    g = s[S_GYR_SUM : S_GYR_SUM + 3] / n_block
-    nu = g - s[S_B : S_B + 3]
-    H = np.zeros((3, 6))
-    for i in range(3):
-        H[i, 3 + i] = 1.0
-    sig = max(p[P_ARW] / math.sqrt(max(dt_block, 1e-9)), p[P_ZARU_SIG_MIN])
-    return nu, H, sig * sig
+    nu, H = np.empty(3), np.empty((3, 6))
+    r = zero_rate_innovation_into(s, p, dt_block, n_block, nu, H)
+    return nu, H, r
 
 
 @njit(cache=True)
 def end_block(s):
-    s[S_GYR_SUM : S_GYR_SUM + 3] = 0.0
+    for i in range(3):
+        s[S_GYR_SUM + i] = 0.0
 
 
 @njit(cache=True)
@@ -685,7 +800,8 @@ def course_ok(s, p, speed):
     err = math.nan
     if s[S_YAW_OK] == YAW_FROM_MAG and p[P_CV_MAG] > 0.0:
         course = math.atan2(s[S_VN_FIX + 1], s[S_VN_FIX])
-        err = course_innovation(dcm_from_quat(s[S_Q : S_Q + 4]), course)[0]
+        # course_innovation(dcm_from_quat(q), course)[0], without the two arrays
+        err = wrap(course - x_axis_heading_t(s[S_Q], s[S_Q + 1], s[S_Q + 2], s[S_Q + 3]))
     return cv_fix(s[S_CV : S_CV + CV_SIZE], s[S_T_FIX], s[S_VN_FIX : S_VN_FIX + 3],
                   s[S_T_FIX_PREV], s[S_VN_PREV : S_VN_PREV + 3], p[P_COURSE_MIN_SPEED],
                   p[P_CV_TOL], p[P_CV_SIGV], p[P_CV_AMIN], p[P_CV_BETA], p[P_CV_NEVID],
@@ -717,17 +833,25 @@ def course_gate(s, p, nis, open_after):
     return gate
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def moving_along_x(s):
     return s[S_CV + CV_VALID] > 0.0
 
 
 @njit(cache=True)
-def course_meas(s, p, t, C_nb, course):
-    nu, H = course_innovation(C_nb, course)
+def course_meas_into(s, p, t, C_nb, course, H):
+    """:func:`course_meas` with ``H`` (1, 6) written in place: returns ``(ν, σ², dt)``."""
+    nu = course_innovation_into(C_nb, course, H)
     dt = t - s[S_T_COURSE]
     s[S_T_COURSE] = t
-    return nu, H, p[P_SIG_COURSE] ** 2, dt
+    return nu, p[P_SIG_COURSE] ** 2, dt
+
+
+@njit(cache=True)
+def course_meas(s, p, t, C_nb, course):
+    H = np.empty((1, 6))
+    nu, r, dt = course_meas_into(s, p, t, C_nb, course, H)
+    return nu, H, r, dt
 
 
 @njit(cache=True)
@@ -761,12 +885,18 @@ def first_course(s, p):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def rotate_lowpass(s, C_old, C_new):
     """Keep the NED low-pass of the measured specific force on the corrected attitude:
     it was accumulated as ``C_old f_b``, so it becomes ``C_new C_oldᵀ`` times itself."""
+    # computed either way and stored unconditionally, the choice made on scalars: numba
+    # reference-counts an array whose last use sits inside a branch
+    f = (s[S_FLP], s[S_FLP + 1], s[S_FLP + 2])
+    x, y, z = mat3t_vec(C_old, f[0], f[1], f[2])
+    g = mat3_vec(C_new, x, y, z)
     if s[S_LP_INIT] > 0.0:
-        s[S_FLP : S_FLP + 3] = C_new @ (C_old.T @ s[S_FLP : S_FLP + 3])
+        f = g
+    s[S_FLP], s[S_FLP + 1], s[S_FLP + 2] = f
 
 
 @njit(cache=True)
@@ -787,21 +917,26 @@ def course_realign(s, p, nu):
     return abs(nu) > p[P_CV_BETA]
 
 
+@njit(cache=True, error_model="numpy")
+def apply_correction_into(s, p, dx, C_nb, C_old):
+    """:func:`apply_correction` with the new ``C_nb`` (3, 3) written in place (``C_old``
+    (3, 3) work)."""
+    state_dcm(s, C_old)
+    q = inject_attitude_t(s[S_Q], s[S_Q + 1], s[S_Q + 2], s[S_Q + 3], dx[0], dx[1], dx[2])
+    s[S_Q], s[S_Q + 1], s[S_Q + 2], s[S_Q + 3] = q
+    bmax = p[P_BIAS_MAX]
+    for i in range(3):
+        s[S_B + i] = min(max(s[S_B + i] + dx[3 + i], -bmax), bmax)
+    dcm_from_quat_into(C_nb, q[0], q[1], q[2], q[3])
+    rotate_lowpass(s, C_old, C_nb)
+
+
 @njit(cache=True)
 def apply_correction(s, p, dx):
     """Inject an error-state correction into the nominal state (the bias clipped to
     ``gyro_bias_max_rad_s``); returns the new ``C_nb``."""
-    lowpass = s[S_LP_INIT] > 0.0  # the old attitude is needed only to rotate the low-pass
-    C_old = dcm_from_quat(s[S_Q : S_Q + 4]) if lowpass else np.empty((3, 3))
-    q, b = inject_error(s[S_Q : S_Q + 4].copy(), s[S_B : S_B + 3].copy(), dx)
-    bmax = p[P_BIAS_MAX]
-    for i in range(3):
-        b[i] = min(max(b[i], -bmax), bmax)
-    s[S_Q : S_Q + 4] = q
-    s[S_B : S_B + 3] = b
-    C = dcm_from_quat(q)
-    if lowpass:
-        rotate_lowpass(s, C_old, C)
+    C, C_old = np.empty((3, 3)), np.empty((3, 3))
+    apply_correction_into(s, p, dx, C, C_old)
     return C
 
 

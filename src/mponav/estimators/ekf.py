@@ -8,8 +8,11 @@ acceleration compensation, magnetic disturbance checks, innovations) from
 Kalman algebra (:mod:`mponav.estimators.kalman`, shared with the INS EKF): discrete
 propagation ``P ← Φ P Φᵀ + Q_d`` with ``Φ = I + F dt`` (exact, F² = 0) by blocks and ``Q_d``
 the exact integral for constant ``C_nb`` over the step; Joseph-form updates; a soft χ² gate
-scales R by NIS/gate when the normalised innovation is too large.  The batch kernel hands
-its work arrays (:func:`ekf_workspace`) to every step: no allocation in that algebra.
+scales R by NIS/gate when the normalised innovation is too large.  The batch kernel
+(:func:`ekf_run_kernel`) runs one sample per loop iteration on work arrays allocated once
+(:func:`ekf_workspace`, :func:`ekf_buffers`) and the in-place steps of ``ahrs_core``:
+nothing is allocated per sample, and next to nothing reference-counted.  Streaming
+(:func:`ekf_step`) is the same kernel on a one-sample log.
 
 A saturated gyro (found by :func:`mponav.estimators.common.imu_saturation`, handed in as the
 last array of :func:`ahrs_core.stream_arrays`) is still integrated at its clipped rate, but
@@ -31,7 +34,7 @@ from mponav.estimators import kalman
 from mponav.estimators.ahrs_core import AhrsParams
 from mponav.estimators.base import Estimate, KalmanState
 from mponav.estimators.common import prepare_run, progress_chunks
-from mponav.models.ahrs import dcm_from_quat
+from mponav.estimators.course_check import cv_accumulate
 
 __all__ = ["EkfAhrs", "ekf_reference_run", "ekf_step"]
 
@@ -53,7 +56,7 @@ def ekf_predict(P, C_nb, dt, p, M):
     for i in range(3):
         for j in range(3):
             M[i, j] = -C_nb[i, j] * dt
-    kalman.cov_predict_shear(P, M, 3)
+    kalman.cov_predict_shear_n(P, M, 3, 6)
     qab = qb * dt * dt / 2.0
     for i in range(3):
         P[i, i] += qa * dt + qb * dt**3 / 3.0
@@ -87,15 +90,36 @@ def _update(P, nu, H, r, gate, heading_only, kw, rv, dx):
     measurement then cannot pull roll and pitch through the covariance's cross terms (the
     Joseph form keeps P right for such a sub-optimal gain)."""
     m = nu.shape[0]
+    if m == 1:
+        return _update1(P, nu, H, r, gate, heading_only, kw, rv, dx)
+    if m == 3:
+        return _update3(P, nu, H, r, gate, kw, rv, dx)
     for i in range(m):
         rv[i] = r
     z1 = 2 if heading_only else 0
-    if m == 1:  # literal sizes: the compiler unrolls the loops (kalman module docstring)
-        used, _, scale = kalman.kalman_update_n(P, nu, H, rv, gate, False, 0, z1, dx, kw, 6, 1)
-    elif m == 3:
-        used, _, scale = kalman.kalman_update_n(P, nu, H, rv, gate, False, 0, z1, dx, kw, 6, 3)
-    else:
-        used, _, scale = kalman.kalman_update(P, nu, H, rv, gate, False, 0, z1, dx, kw)
+    used, _, scale = kalman.kalman_update(P, nu, H, rv, gate, False, 0, z1, dx, kw)
+    return scale > 1.0 or not used
+
+
+# The two sizes the filter uses, with literal sizes (the compiler unrolls the loops,
+# kalman module docstring).  NumPy's division rule (error_model): no exception path, so
+# that numba keeps no reference counts on the arrays; every divisor is checked nonzero
+# first, and a zero gate gives an infinite scale, as the run without compiled code does.
+@njit(cache=True, error_model="numpy")
+def _update1(P, nu, H, r, gate, heading_only, kw, rv, dx):
+    """:func:`_update` of a scalar measurement."""
+    rv[0] = r
+    z1 = 2 if heading_only else 0
+    used, _, scale = kalman.kalman_update_n(P, nu, H, rv, gate, False, 0, z1, dx, kw, 6, 1)
+    return scale > 1.0 or not used
+
+
+@njit(cache=True, error_model="numpy")
+def _update3(P, nu, H, r, gate, kw, rv, dx):
+    """:func:`_update` of a 3-vector measurement (no zeroed gain rows)."""
+    for i in range(3):
+        rv[i] = r
+    used, _, scale = kalman.kalman_update_n(P, nu, H, rv, gate, False, 0, 0, dx, kw, 6, 3)
     return scale > 1.0 or not used
 
 
@@ -146,80 +170,121 @@ def ekf_step(s, P, p, t, gyr, acc, mags, gps, sat):
     """One IMU sample with the magnetometer and GPS rows that arrived since the last one.
 
     ``mags`` (M, 3); ``gps`` (G, 6) rows ``t, vn, ve, vd, course, speed``; ``sat`` (4,)
-    this sample's saturation (:func:`ahrs_core.stream_arrays`)."""
-    kw, M, nu1, r1, r3, dx = ekf_workspace()
-    _ekf_step(s, P, p, t, gyr, acc, mags, 0, mags.shape[0], gps, 0, gps.shape[0], sat,
-              kw, M, nu1, r1, r3, dx)
+    this sample's saturation (:func:`ahrs_core.stream_arrays`).  The batch kernel on a
+    one-sample log."""
+    tk, g1, a1, s1 = np.empty(1), np.empty((1, 3)), np.empty((1, 3)), np.empty((1, 4))
+    tk[0] = t
+    for i in range(3):
+        g1[0, i] = gyr[i]
+        a1[0, i] = acc[i]
+    for i in range(4):
+        s1[0, i] = sat[i]
+    m_hi, g_hi = np.empty(1, dtype=np.int64), np.empty(1, dtype=np.int64)
+    m_hi[0] = mags.shape[0]
+    g_hi[0] = gps.shape[0]
+    ekf_run_kernel(s, P, p, tk, g1, a1, mags, m_hi, gps, g_hi, s1, 0, 1, np.empty((1, 4)),
+                   np.empty((1, 3)), np.empty((1, 6)))
 
 
 @njit(cache=True)
-def _ekf_step(s, P, p, t, gyr, acc, mag, m0, m1, gps, g0, g1, sat, kw, M, nu1, r1, r3, dx):
-    """:func:`ekf_step` on rows ``m0:m1`` of ``mag`` and ``g0:g1`` of ``gps``, with the
-    work arrays of :func:`ekf_workspace` (whole arrays and ranges: no views per sample)."""
-    if s[core.S_INIT] == 0.0:
-        ekf_init(s, P, p, t, gyr, acc, mag[m0:m1], gps[g0:g1], sat)
-        return
-    dt, C = core.core_propagate(s, t, gyr)
-    rate_sat, _ = core.core_saturation(s, sat)
-    core.course_accumulate(s, p, C, acc, dt)
-    ekf_predict(P, C, dt, p, M)
-    if core.saturated(rate_sat):
-        saturation_noise(P, C, rate_sat, dt)
-    for i in range(g0, g1):
-        core.core_gps_fix(s, gps[i, 0], gps[i, 1:4], C)
-        if core.course_ok(s, p, gps[i, 5]):
-            nu, H, r, _ = core.course_meas(s, p, t, C, gps[i, 4])
-            if core.course_realign(s, p, nu):
-                _heading_reset(s, P, p, nu, r, core.YAW_FROM_COURSE)
-                C = dcm_from_quat(s[core.S_Q : core.S_Q + 4])
-                continue
-            _first_course(s, P, p)
-            nu1[0] = nu
-            gated = _update(P, nu1, H, r, p[core.P_GATE_HEADING], False, kw, r1, dx)
-            s[core.S_N_COURSE] += 1.0
-            s[core.S_N_COURSE_GATED] += 1.0 if gated else 0.0
-            C = core.apply_correction(s, p, dx)
-    if core.core_acc_ready(s, p, acc, sat[3]):
-        n_block = s[core.S_ACC_N]
-        nu, H, r, dta, _ = core.gravity_innovation(s, p, t, C)
-        gated = _update(P, nu, H, r, p[core.P_GATE_ACC], False, kw, r3, dx)
-        if not gated:
-            core.sat_tilt_back(s, core.SAT_RECOVER_NONE)
-        s[core.S_N_ACC] += 1.0
-        s[core.S_N_ACC_GATED] += 1.0 if gated else 0.0
-        C = core.apply_correction(s, p, dx)
-        if core.at_rest(s, p, t):
-            nu, H, r = core.zero_rate_innovation(s, p, dta, n_block)
-            _update(P, nu, H, r, 1e300, False, kw, r3, dx)
-            s[core.S_N_ZARU] += 1.0
-            C = core.apply_correction(s, p, dx)
-        core.end_block(s)
-    if p[core.P_USE_MAG] > 0.0:
-        for i in range(m0, m1):
-            ok, nu, H, r, _ = core.mag_innovation(s, p, t, C, mag[i])
-            if not ok:
-                continue
-            if s[core.S_YAW_OK] == 0.0:
-                _heading_reset(s, P, p, nu, r)
-                C = dcm_from_quat(s[core.S_Q : core.S_Q + 4])
-                continue
-            nu1[0] = nu
-            gated = _update(P, nu1, H, r, p[core.P_GATE_HEADING],
-                            p[core.P_MAG_HEADING_ONLY] > 0.0, kw, r1, dx)
-            s[core.S_N_MAG] += 1.0
-            s[core.S_N_MAG_GATED] += 1.0 if gated else 0.0
-            C = core.apply_correction(s, p, dx)
+def ekf_buffers():
+    """More work arrays of the batch kernel: ``C_nb`` and the ``C_nb`` before a correction
+    (3, 3); ``H`` of a 3-vector and of a scalar measurement (3, 6), (1, 6); ``ν``, ``f_n``
+    and ``f_b`` of the gravity measurement (3); the gyro saturation and ``ω`` (3); this
+    sample's gyro, accelerometer (3) and saturation (4), a magnetometer row and a GPS
+    velocity (3)."""
+    return (np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 6)), np.empty((1, 6)), np.empty(3),
+            np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3),
+            np.empty(4), np.empty(3), np.empty(3))
 
 
 @njit(cache=True)
 def ekf_run_kernel(s, P, p, t, gyr, acc, mag, mag_hi, gps, gps_hi, sat, k0, k1, q_out, b_out,
                    pd_out):
+    """The filter over IMU samples ``k0:k1`` (with the magnetometer rows
+    ``mag_hi[k-1]:mag_hi[k]`` and GPS rows ``gps_hi[k-1]:gps_hi[k]`` at sample ``k``); the
+    attitude, bias and covariance diagonal after each sample into the outputs.
+
+    One sample is written out in the loop, on work arrays allocated once, and this
+    sample's rows are copied into work vectors: every array the loop hands to a function
+    then lives for the whole loop, so numba neither allocates nor reference-counts
+    anything per sample (a view such as ``gyr[k]`` passed to a function would be
+    reference-counted around each call)."""
     kw, M, nu1, r1, r3, dx = ekf_workspace()
+    C, C_old, H3, H1, nu3, f_n, f_b, rate_sat, omega, g_k, a_k, sat_k, m_k, v_k = ekf_buffers()
+    cv = s[core.S_CV : core.S_CV + core.CV_SIZE]
     for k in range(k0, k1):
-        m_lo = mag_hi[k - 1] if k > 0 else 0
-        g_lo = gps_hi[k - 1] if k > 0 else 0
-        _ekf_step(s, P, p, t[k], gyr[k], acc[k], mag, m_lo, mag_hi[k], gps, g_lo, gps_hi[k],
-                  sat[k], kw, M, nu1, r1, r3, dx)
+        tk = t[k]
+        m0 = mag_hi[k - 1] if k > 0 else 0
+        g0 = gps_hi[k - 1] if k > 0 else 0
+        m1, g1 = mag_hi[k], gps_hi[k]
+        if s[core.S_INIT] == 0.0:
+            ekf_init(s, P, p, tk, gyr[k], acc[k], mag[m0:m1], gps[g0:g1], sat[k])
+        else:
+            for i in range(3):
+                g_k[i] = gyr[k, i]
+                a_k[i] = acc[k, i]
+            for i in range(4):
+                sat_k[i] = sat[k, i]
+            dt = core.core_propagate_into(s, tk, g_k, C)
+            core.core_saturation_into(s, sat_k, rate_sat)
+            # core.course_accumulate, with the view of the course test's slots made once
+            for i in range(3):
+                omega[i] = s[core.S_GYR + i] - s[core.S_B + i]
+            cv_accumulate(cv, C, a_k, omega, dt)
+            core.imu_rest_update(s, p, g_k, a_k, dt)
+            ekf_predict(P, C, dt, p, M)
+            if core.saturated(rate_sat):
+                saturation_noise(P, C, rate_sat, dt)
+            for i in range(g0, g1):
+                for j in range(3):
+                    v_k[j] = gps[i, 1 + j]
+                core.core_gps_fix(s, gps[i, 0], v_k, C)
+                if not core.course_ok(s, p, gps[i, 5]):
+                    continue
+                nu, r, _ = core.course_meas_into(s, p, tk, C, gps[i, 4], H1)
+                if core.course_realign(s, p, nu):
+                    _heading_reset(s, P, p, nu, r, core.YAW_FROM_COURSE)
+                    core.state_dcm(s, C)
+                    continue
+                _first_course(s, P, p)
+                nu1[0] = nu
+                gated = _update1(P, nu1, H1, r, p[core.P_GATE_HEADING], False, kw, r1, dx)
+                s[core.S_N_COURSE] += 1.0
+                s[core.S_N_COURSE_GATED] += 1.0 if gated else 0.0
+                core.apply_correction_into(s, p, dx, C, C_old)
+            if core.core_acc_ready(s, p, a_k, sat_k[3]):
+                n_block = s[core.S_ACC_N]
+                r, dta = core.gravity_innovation_into(s, p, tk, C, nu3, H3, f_n, f_b)
+                gated = _update3(P, nu3, H3, r, p[core.P_GATE_ACC], kw, r3, dx)
+                if not gated:
+                    core.sat_tilt_back(s, core.SAT_RECOVER_NONE)
+                s[core.S_N_ACC] += 1.0
+                s[core.S_N_ACC_GATED] += 1.0 if gated else 0.0
+                core.apply_correction_into(s, p, dx, C, C_old)
+                if core.at_rest(s, p, tk):
+                    r = core.zero_rate_innovation_into(s, p, dta, n_block, nu3, H3)
+                    _update3(P, nu3, H3, r, 1e300, kw, r3, dx)
+                    s[core.S_N_ZARU] += 1.0
+                    core.apply_correction_into(s, p, dx, C, C_old)
+                core.end_block(s)
+            if p[core.P_USE_MAG] > 0.0:
+                for i in range(m0, m1):
+                    for j in range(3):
+                        m_k[j] = mag[i, j]
+                    ok, nu, r, _ = core.mag_innovation_into(s, p, tk, C, m_k, H1)
+                    if not ok:
+                        continue
+                    if s[core.S_YAW_OK] == 0.0:
+                        _heading_reset(s, P, p, nu, r)
+                        core.state_dcm(s, C)
+                        continue
+                    nu1[0] = nu
+                    gated = _update1(P, nu1, H1, r, p[core.P_GATE_HEADING],
+                                     p[core.P_MAG_HEADING_ONLY] > 0.0, kw, r1, dx)
+                    s[core.S_N_MAG] += 1.0
+                    s[core.S_N_MAG_GATED] += 1.0 if gated else 0.0
+                    core.apply_correction_into(s, p, dx, C, C_old)
         for i in range(4):
             q_out[k, i] = s[core.S_Q + i]
         for i in range(3):

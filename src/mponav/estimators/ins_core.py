@@ -90,7 +90,8 @@ from mponav.models.ahrs import (
     wrap,
 )
 from mponav.models.ins import course_heading_innovation, heading_innovation, ned_difference
-from mponav.models.strapdown import radii_nb, strapdown_step
+from mponav.models.ins_fast import strapdown_t
+from mponav.models.strapdown import radii_nb
 
 # ---- state slots -------------------------------------------------------------------------
 S_NAV = 0  # 10: lat, lon, alt, v_n, q_wxyz
@@ -544,20 +545,46 @@ def _shift(s, d_n):
 @njit(cache=True)
 def propagate(s, t, gyr, acc):
     """Strapdown from the previous sample to ``t``; stores this sample.  Returns ``dt``."""
-    dt = t - s[S_T]
-    w = s[S_GYR : S_GYR + 3] - s[S_BG : S_BG + 3]
-    f = s[S_ACC : S_ACC + 3] - s[S_BA : S_BA + 3]
-    nav = s[S_NAV : S_NAV + 10].copy()
-    f_n = strapdown_step(nav, w, f, dt)
-    s[S_NAV : S_NAV + 10] = nav
-    s[S_FN : S_FN + 3] = f_n
+    C = np.empty((3, 3))
+    dt, w, f = propagate_nav(s, t, gyr, acc, C)
     # the course test: the vertical rotation and the heading-frame specific force of the
     # step (bias-corrected), with the attitude at its end
-    cv_accumulate(s[S_CV : S_CV + CV_SIZE], dcm_from_quat(nav[6:10]), f, w, dt)
-    s[S_T] = t
-    s[S_GYR : S_GYR + 3] = gyr
-    s[S_ACC : S_ACC + 3] = acc
+    cv_accumulate(s[S_CV : S_CV + CV_SIZE], C, f, w, dt)
     return dt
+
+
+@njit(cache=True, error_model="numpy")
+def propagate_nav(s, t, gyr, acc, C):
+    """:func:`propagate` but for the course test: the strapdown from the previous sample
+    to ``t`` and this sample stored (``gyr``, ``acc``: indexables of 3), ``C`` (3, 3) ←
+    ``C_nb`` of the new attitude.  Returns ``(dt, ω, f)``, the step and its bias-corrected
+    rate and specific force (tuples), for the caller's ``cv_accumulate(cv, C, f, ω, dt)``.
+
+    Allocates nothing, makes no view and cannot raise, so that numba needs no reference
+    counting of its arrays: per IMU sample that cost more than the arithmetic here."""
+    dt = t - s[S_T]
+    w = (s[S_GYR] - s[S_BG], s[S_GYR + 1] - s[S_BG + 1], s[S_GYR + 2] - s[S_BG + 2])
+    f = (s[S_ACC] - s[S_BA], s[S_ACC + 1] - s[S_BA + 1], s[S_ACC + 2] - s[S_BA + 2])
+    nav, f_n, c = strapdown_t(nav_tuple(s), w, f, dt)
+    for i in range(10):
+        s[S_NAV + i] = nav[i]
+    for i in range(3):
+        s[S_FN + i] = f_n[i]
+        for j in range(3):
+            C[i, j] = c[3 * i + j]
+    s[S_T] = t
+    for i in range(3):
+        s[S_GYR + i] = gyr[i]
+        s[S_ACC + i] = acc[i]
+    return dt, w, f
+
+
+@njit(cache=True, inline="always")
+def nav_tuple(s):
+    """The navigation state ``s[S_NAV : S_NAV + 10]`` as a tuple (no array view)."""
+    o = S_NAV
+    return (s[o], s[o + 1], s[o + 2], s[o + 3], s[o + 4], s[o + 5], s[o + 6], s[o + 7],
+            s[o + 8], s[o + 9])
 
 
 @njit(cache=True)

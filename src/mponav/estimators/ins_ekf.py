@@ -4,10 +4,13 @@ Process and measurement models from :mod:`mponav.models.ins`, mechanisation from
 :mod:`mponav.models.strapdown`, everything else shared with the MPO in
 :mod:`mponav.estimators.ins_core`.
 
-Kalman algebra (:mod:`mponav.estimators.kalman`, shared with the AHRS EKF): at every IMU
-sample ``P ← Φ P Φᵀ + Q dt`` with ``Φ = I + F dt`` (F from the current estimate and the
-step's specific force); Joseph-form updates with a hard χ² gate (a measurement whose
-normalised innovation squared exceeds the gate is not used, and counted). While the
+Kalman algebra: at every IMU sample ``P ← Φ P Φᵀ + Q dt`` with ``Φ = I + F dt`` (F from
+the current estimate and the step's specific force; over the 66 entries F can have,
+:func:`mponav.models.ins_fast.cov_predict_pattern`, the sums of the dense
+:func:`mponav.estimators.kalman.cov_predict_n`); Joseph-form updates
+(:func:`mponav.estimators.kalman.kalman_update`, shared with the AHRS EKF) with a hard χ²
+gate (a measurement whose normalised innovation squared exceeds the gate is not used, and
+counted). While the
 heading is still unknown (no magnetometer, the course not yet found to be a heading) the
 yaw row of every gain is zeroed, so that GPS velocity does not drag an arbitrary yaw
 through a linearisation that does not hold; and while the vehicle moves meanwhile (GPS
@@ -38,9 +41,11 @@ from mponav.estimators import ins_core as core
 from mponav.estimators import kalman
 from mponav.estimators.base import Estimate, KalmanState
 from mponav.estimators.common import prepare_run, progress_chunks
+from mponav.estimators.course_check import cv_accumulate
 from mponav.estimators.ins_core import InsParams
 from mponav.models import ins as model
-from mponav.models.ahrs import dcm_from_quat
+from mponav.models import ins_fast as fast
+from mponav.models.ins_fast import dcm_into
 
 #: while the yaw is unknown (no magnetometer, the course not yet found to be a heading) and
 #: the GPS horizontal speed is at least this (m/s), the GPS updates correct position and
@@ -62,13 +67,31 @@ def ins_workspace():
 
 
 @njit(cache=True)
+def predict_workspace():
+    """Work arrays of :func:`predict_into`: ``F`` (15, 15, zeros off its pattern) and
+    ``C_nb`` (3, 3)."""
+    return np.zeros((15, 15)), np.empty((3, 3))
+
+
+@njit(cache=True)
 def ekf_predict(s, P, p, dt, W):
     """``P ← Φ P Φᵀ + Q dt`` (``W`` (15, 15) work)."""
-    nav = s[core.S_NAV : core.S_NAV + 10]
-    C = dcm_from_quat(nav[6:10])
-    F = model.error_jacobian(nav[0], nav[2], nav[3:6], C, s[core.S_FN : core.S_FN + 3],
-                             p[core.P_TAU_G], p[core.P_TAU_A])
-    kalman.cov_predict_n(P, F, dt, W, 15)  # a literal size: unrolled (kalman docstring)
+    F, C = predict_workspace()
+    dcm_into(C, s[core.S_NAV + 6 : core.S_NAV + 10])
+    predict_into(s, P, p, dt, W, F, C)
+
+
+@njit(cache=True, error_model="numpy")
+def predict_into(s, P, p, dt, W, F, C):
+    """:func:`ekf_predict` with the work of :func:`predict_workspace`; ``C`` must hold
+    ``C_nb`` of the current attitude (:func:`mponav.estimators.ins_core.propagate_nav`
+    leaves it there).  ``Φ P Φᵀ`` visits only the entries ``F`` can have
+    (:func:`mponav.models.ins_fast.cov_predict_pattern`)."""
+    v = (s[core.S_NAV + 3], s[core.S_NAV + 4], s[core.S_NAV + 5])
+    f_n = (s[core.S_FN], s[core.S_FN + 1], s[core.S_FN + 2])
+    fast.error_jacobian_into(F, s[core.S_NAV], s[core.S_NAV + 2], v, C, f_n, p[core.P_TAU_G],
+                             p[core.P_TAU_A])
+    fast.cov_predict_pattern(P, F, dt, W)
     q_rate = 0.0
     for i in range(3):
         w = s[core.S_GYR + i] - s[core.S_BG + i]
@@ -197,51 +220,74 @@ def ekf_gps(s, P, p, t, row, nis_row, lag, kw, nu1, r1, dx):
 def ins_ekf_step(s, P, p, t, gyr, acc, mags, gps, nis_out, P_out):
     """One IMU sample with the magnetometer samples and screened GPS rows
     ``(t, lat, lon, alt, vn, ve, vd)`` that arrived since the previous one.  ``nis_out``
-    (len(gps), 2) and ``P_out`` (len(gps), 15, 15) receive each fix's NIS and covariance."""
-    kw, W, nu1, r1, dx = ins_workspace()
-    _ins_step(s, P, p, t, gyr, acc, mags, 0, mags.shape[0], gps, 0, gps.shape[0], nis_out,
-              P_out, kw, W, nu1, r1, dx)
+    (len(gps), 2) and ``P_out`` (len(gps), 15, 15) receive each fix's NIS and covariance.
+    :func:`ins_ekf_kernel` on this one sample."""
+    G = gps.shape[0]
+    g1, a1 = np.empty((1, 3)), np.empty((1, 3))
+    g1[0, :] = gyr
+    a1[0, :] = acc
+    ins_ekf_kernel(s, P, p, np.full(1, t), g1, a1, mags, np.full(1, mags.shape[0]), gps,
+                   np.full(1, G), 0, 1, np.empty((1, 4)), np.empty((1, 10)), np.empty((1, 3)),
+                   np.empty((1, 3)), np.empty((1, 15)), nis_out, P_out, np.empty(G, np.int64))
 
 
 @njit(cache=True)
-def _ins_step(s, P, p, t, gyr, acc, mag, m0, m1, gps, g0, g1, nis_out, P_out, kw, W, nu1, r1,
-              dx):
-    """:func:`ins_ekf_step` on rows ``m0:m1`` of ``mag`` and ``g0:g1`` of ``gps``,
-    ``nis_out`` and ``P_out``, with the work arrays of :func:`ins_workspace` (whole arrays
-    and ranges: no views per sample)."""
-    if s[core.S_INIT] == 0.0:
-        if core.align_accumulate(s, p, t, gyr, acc, mag[m0:m1], gps[g0:g1]):
-            ekf_init(s, P, p, t)
-        return
-    dt = core.propagate(s, t, gyr, acc)
-    ekf_predict(s, P, p, dt, W)
-    for i in range(g0, g1):
-        ekf_gps(s, P, p, t, gps[i], nis_out[i], t - gps[i, 0], kw, nu1, r1, dx)
-        P_out[i] = P
-    if p[core.P_USE_MAG] > 0.0 and s[core.S_YAW_OK] > 0.0:
-        for i in range(m0, m1):
-            if not core.mag_ok(s, p, t, mag[i]):
-                continue
-            nu, H, _ = model.heading_innovation(s[core.S_NAV : core.S_NAV + 10], mag[i],
-                                                p[core.P_DECL])
-            nu1[0], r1[0] = nu, p[core.P_SIG_MAG] ** 2
-            ok, _ = _correct(s, P, nu1, H, r1, p[core.P_GATE_HEADING], 0, kw, dx)
-            if ok:
-                s[core.S_N_MAG] += 1.0
-            else:
-                s[core.S_N_MAG_GATED] += 1.0
+def _align_step(s, P, p, t, gyr, acc, mag, m0, m1, gps, g0, g1):
+    """Before the alignment is done: accumulate it, and start the filter when it is."""
+    if core.align_accumulate(s, p, t, gyr, acc, mag[m0:m1], gps[g0:g1]):
+        ekf_init(s, P, p, t)
+
+
+@njit(cache=True)
+def _heading_update(s, P, p, mag_b, kw, nu1, r1, dx):
+    """The magnetic heading update of an accepted magnetometer sample (:func:`core.mag_ok`)."""
+    nu, H, _ = model.heading_innovation(s[core.S_NAV : core.S_NAV + 10], mag_b, p[core.P_DECL])
+    nu1[0], r1[0] = nu, p[core.P_SIG_MAG] ** 2
+    ok, _ = _correct(s, P, nu1, H, r1, p[core.P_GATE_HEADING], 0, kw, dx)
+    if ok:
+        s[core.S_N_MAG] += 1.0
+    else:
+        s[core.S_N_MAG_GATED] += 1.0
 
 
 @njit(cache=True)
 def ins_ekf_kernel(s, P, p, t, gyr, acc, mag, mag_hi, gps, gps_hi, k0, k1,
                    q_out, nav_out, bg_out, ba_out, pd_out, nis_out, gP_out, gk_out):
+    """IMU samples ``k0:k1`` (the order of :mod:`mponav.estimators.ins_core`), each with the
+    magnetometer rows up to ``mag_hi[k]`` and the GPS rows up to ``gps_hi[k]`` not yet used.
+
+    The per-sample path (strapdown, covariance propagation, magnetometer checks) allocates
+    nothing and makes no array views: it passes arrays made once here (the work arrays,
+    ``cv``) to functions that cannot raise (:func:`~mponav.estimators.ins_core.propagate_nav`,
+    :func:`predict_into`), and IMU and magnetometer rows as tuples.  A view, or an array
+    handed to a function that can raise, costs numba an atomic reference count per sample,
+    which cost more than the arithmetic.  The rare parts (alignment, GPS fix, heading
+    update) are ordinary calls."""
     kw, W, nu1, r1, dx = ins_workspace()
+    F, C = predict_workspace()
+    cv = s[core.S_CV : core.S_CV + core.CV_SIZE]  # the course test's part of s
     for k in range(k0, k1):
         m_lo = mag_hi[k - 1] if k > 0 else 0
+        m_hi = mag_hi[k]
         g_lo = gps_hi[k - 1] if k > 0 else 0
         g_hi = gps_hi[k]
-        _ins_step(s, P, p, t[k], gyr[k], acc[k], mag, m_lo, mag_hi[k], gps, g_lo, g_hi,
-                  nis_out, gP_out, kw, W, nu1, r1, dx)
+        tk = t[k]
+        if s[core.S_INIT] == 0.0:
+            _align_step(s, P, p, tk, gyr[k], acc[k], mag, m_lo, m_hi, gps, g_lo, g_hi)
+        else:
+            # 1. strapdown (as core.propagate, with the work arrays) and covariance
+            dt, w, f = core.propagate_nav(s, tk, (gyr[k, 0], gyr[k, 1], gyr[k, 2]),
+                                          (acc[k, 0], acc[k, 1], acc[k, 2]), C)
+            cv_accumulate(cv, C, f, w, dt)
+            predict_into(s, P, p, dt, W, F, C)
+            # 2. the GPS fixes of the interval, 3. its magnetometer samples
+            for i in range(g_lo, g_hi):
+                ekf_gps(s, P, p, tk, gps[i], nis_out[i], tk - gps[i, 0], kw, nu1, r1, dx)
+                gP_out[i] = P
+            if p[core.P_USE_MAG] > 0.0 and s[core.S_YAW_OK] > 0.0:
+                for i in range(m_lo, m_hi):
+                    if core.mag_ok(s, p, tk, (mag[i, 0], mag[i, 1], mag[i, 2])):
+                        _heading_update(s, P, p, mag[i], kw, nu1, r1, dx)
         for g in range(g_lo, g_hi):
             gk_out[g] = k
         if s[core.S_INIT] > 0.0:

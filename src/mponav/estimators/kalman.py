@@ -38,11 +38,11 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["cov_predict", "cov_predict_n", "cov_predict_shear", "gate_scale", "kalman_update",
-           "kalman_update_n", "update_work"]
+__all__ = ["cov_predict", "cov_predict_n", "cov_predict_shear", "cov_predict_shear_n",
+           "gate_scale", "kalman_update", "kalman_update_n", "update_work"]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def gate_scale(nis, gate):
     """Soft gate: the measurement variance is multiplied by this (1 inside the gate)."""
     return 1.0 if nis <= gate else nis / gate
@@ -71,21 +71,23 @@ def _form_s(r, scale, W, n, m):
 def _cholesky(W, o, m):
     """Lower Cholesky factor L of the m×m block at rows o… of W, in place, with 1/L_jj on
     the diagonal (multiplications instead of divisions in the solves); False unless it is
-    positive definite (then the measurement cannot be used)."""
+    positive definite (then the measurement cannot be used, and the factor is left
+    unfinished: NaN from the first pivot that is not positive).  No early exit, as in
+    :func:`kalman_update_n`."""
+    ok = True
     for j in range(m):
         d = W[o + j, j]
         for k in range(j):
             d -= W[o + j, k] * W[o + j, k]
-        if not d > 0.0:
-            return False
-        d = 1.0 / math.sqrt(d)
+        ok = ok and d > 0.0
+        d = 1.0 / math.sqrt(d) if d > 0.0 else math.nan
         W[o + j, j] = d
         for i in range(j + 1, m):
             v = W[o + i, j]
             for k in range(j):
                 v -= W[o + i, k] * W[o + j, k]
             W[o + i, j] = v * d
-    return True
+    return ok
 
 
 @njit(cache=True, inline="always")
@@ -149,27 +151,35 @@ def kalman_update_n(P, nu, H, r, gate, hard, z0, z1, dx, W, n, m):
                 j = int(W[z, c])
                 acc += H[a, j] * W[j, b]
             W[o + m + a, b] = acc
-    _form_s(r, 1.0, W, n, m)
-    if m == 1:
-        if not W[o, 0] > 0.0:
-            return False, math.nan, math.inf
-        nis = nu[0] * nu[0] / W[o, 0]
-    else:
-        if not _cholesky(W, o, m):
-            return False, math.nan, math.inf
-        nis = _nis(nu, W, o, m, y)
-    scale = 1.0
-    if hard:
-        if not nis <= gate:
-            return False, nis, scale
-    else:
-        scale = gate_scale(nis, gate)
-        if scale > 1.0:
-            _form_s(r, scale, W, n, m)
-            if m > 1 and not _cholesky(W, o, m):
-                return False, math.nan, math.inf
+    # S = H P Hᵀ + R, its factor, the NIS and the gate; a second pass re-forms and
+    # re-factors S when the soft gate scales R.  One exit, and ``used`` tested inside the
+    # loops below rather than returning early: inlined, an early return or a second call
+    # of a helper would leave the arrays dying at several places, and numba would then
+    # keep them reference-counted (two atomic operations per array and call).
+    used, nis, scale = True, math.nan, 1.0
+    for rescale in range(2):
+        _form_s(r, scale, W, n, m)
+        ok = W[o, 0] > 0.0 if m == 1 else _cholesky(W, o, m)
+        if rescale == 1:
+            if m > 1 and not ok:
+                used, nis, scale = False, math.nan, math.inf
+            break
+        used = ok
+        if m == 1:
+            nis = nu[0] * nu[0] / W[o, 0] if used else math.nan
+        else:
+            nis = _nis(nu, W, o, m, y) if used else math.nan
+        scale = 1.0 if used else math.inf
+        if used and hard:
+            used = nis <= gate
+        elif used:
+            scale = gate_scale(nis, gate)
+        if not (used and scale > 1.0):
+            break
     # K = U S⁻¹ row by row (L Lᵀ kᵢ = uᵢ), zeroed rows; δx = K ν
     for i in range(n):
+        if not used:
+            continue
         if z0 <= i < z1:
             for b in range(m):
                 W[n + i, b] = 0.0
@@ -195,12 +205,16 @@ def kalman_update_n(P, nu, H, r, gate, hard, z0, z1, dx, W, n, m):
     # T = (I − K H) P = P − K Uᵀ,  V = T Hᵀ = U − K (H P Hᵀ),
     # P⁺ = T (I − K H)ᵀ + K R Kᵀ = P − K Uᵀ − V Kᵀ + K R Kᵀ  (upper triangle, mirrored)
     for i in range(n):
+        if not used:
+            continue
         for b in range(m):
             acc = W[i, b]
             for a in range(m):
                 acc -= W[n + i, a] * W[o + m + a, b]
             W[2 * n + i, b] = acc
     for i in range(n):
+        if not used:
+            continue
         for j in range(i, n):
             acc = 0.0
             for b in range(m):
@@ -208,7 +222,7 @@ def kalman_update_n(P, nu, H, r, gate, hard, z0, z1, dx, W, n, m):
                     - W[2 * n + i, b] * W[n + j, b]
             P[i, j] += acc
             P[j, i] = P[i, j]
-    return True, nis, scale
+    return used, nis, scale
 
 
 @njit(cache=True)
@@ -245,12 +259,17 @@ def cov_predict_n(P, F, dt, W, n):
             P[j, i] = P[i, j]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def cov_predict_shear(P, M, n1):
     """``P ← Φ P Φᵀ`` for ``Φ = [[I, M], [0, I]]`` (blocks n1 and n − n1), in place and
     exactly symmetric; reads the upper blocks of P only.  No work array: with
     ``B' = B + M D`` the new ``A`` is ``A + M Bᵀ + B' Mᵀ``."""
-    n = P.shape[0]
+    cov_predict_shear_n(P, M, n1, P.shape[0])
+
+
+@njit(cache=True, inline="always")
+def cov_predict_shear_n(P, M, n1, n):
+    """:func:`cov_predict_shear` for n states (literal sizes: unrolled loops)."""
     n2 = n - n1
     for i in range(n1):  # A += M Bᵀ (before B changes)
         for j in range(n1):

@@ -32,53 +32,67 @@ import math
 import numpy as np
 from numba import njit
 
+from mponav.models.small import cross3, mat3_vec, mat3t_vec
+
 N_ERR = 6  #: error-state dimension
 I_ATT = slice(0, 3)  #: attitude error ε_n
 I_BG = slice(3, 6)  #: gyro bias error
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def wrap(a):
     """Wrap an angle (rad) to (-π, π]."""
     return math.pi - ((math.pi - a) % (2.0 * math.pi))
 
 
+@njit(cache=True, inline="always")
+def quat_mul_t(pw, px, py, pz, qw, qx, qy, qz):
+    """``p ⊗ q`` of quaternions given as scalars, as a tuple ``(w, x, y, z)``."""
+    return (pw * qw - px * qx - py * qy - pz * qz,
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw)
+
+
+@njit(cache=True, inline="always")
+def quat_from_rotvec_t(r0, r1, r2):
+    """The unit quaternion of the rotation vector ``(r0, r1, r2)``, as a tuple."""
+    angle = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+    k = 0.5 - angle * angle / 48.0 if angle < 1e-4 else math.sin(0.5 * angle) / angle
+    return math.cos(0.5 * angle), k * r0, k * r1, k * r2
+
+
+@njit(cache=True, inline="always")
+def quat_normalize_t(w, x, y, z):
+    """``(w, x, y, z)`` scaled to unit norm with ``w >= 0``, as a tuple."""
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    s = -1.0 / n if w < 0.0 else 1.0 / n  # keep w >= 0 (q and -q are one rotation)
+    return w * s, x * s, y * s, z * s
+
+
 @njit(cache=True)
 def quat_mul(p, q):
     out = np.empty(4)
-    out[0] = p[0] * q[0] - p[1] * q[1] - p[2] * q[2] - p[3] * q[3]
-    out[1] = p[0] * q[1] + p[1] * q[0] + p[2] * q[3] - p[3] * q[2]
-    out[2] = p[0] * q[2] - p[1] * q[3] + p[2] * q[0] + p[3] * q[1]
-    out[3] = p[0] * q[3] + p[1] * q[2] - p[2] * q[1] + p[3] * q[0]
+    out[0], out[1], out[2], out[3] = quat_mul_t(p[0], p[1], p[2], p[3], q[0], q[1], q[2], q[3])
     return out
 
 
 @njit(cache=True)
 def quat_from_rotvec(r0, r1, r2):
-    angle = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
     out = np.empty(4)
-    out[0] = math.cos(0.5 * angle)
-    k = 0.5 - angle * angle / 48.0 if angle < 1e-4 else math.sin(0.5 * angle) / angle
-    out[1] = k * r0
-    out[2] = k * r1
-    out[3] = k * r2
+    out[0], out[1], out[2], out[3] = quat_from_rotvec_t(r0, r1, r2)
     return out
 
 
 @njit(cache=True)
 def quat_normalize(q):
-    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    s = -1.0 / n if q[0] < 0.0 else 1.0 / n  # keep w >= 0 (q and -q are one rotation)
-    for i in range(4):
-        q[i] *= s
+    q[0], q[1], q[2], q[3] = quat_normalize_t(q[0], q[1], q[2], q[3])
     return q
 
 
-@njit(cache=True)
-def dcm_from_quat(q):
-    """``C_nb`` from a unit ``q_wxyz``."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    C = np.empty((3, 3))
+@njit(cache=True, inline="always")
+def dcm_from_quat_into(C, w, x, y, z):
+    """``C ← C_nb`` of the unit quaternion ``(w, x, y, z)``."""
     C[0, 0] = 1 - 2 * (y * y + z * z)
     C[0, 1] = 2 * (x * y - w * z)
     C[0, 2] = 2 * (x * z + w * y)
@@ -88,21 +102,47 @@ def dcm_from_quat(q):
     C[2, 0] = 2 * (x * z - w * y)
     C[2, 1] = 2 * (y * z + w * x)
     C[2, 2] = 1 - 2 * (x * x + y * y)
+
+
+@njit(cache=True)
+def dcm_from_quat(q):
+    """``C_nb`` from a unit ``q_wxyz``."""
+    C = np.empty((3, 3))
+    dcm_from_quat_into(C, q[0], q[1], q[2], q[3])
     return C
+
+
+@njit(cache=True, inline="always")
+def propagate_attitude_t(w, x, y, z, w0, w1, w2, dt):
+    """:func:`propagate_attitude` of ``(w, x, y, z)`` at the rate ``(w0, w1, w2)``, as a tuple."""
+    dw, dx, dy, dz = quat_from_rotvec_t(w0 * dt, w1 * dt, w2 * dt)
+    qw, qx, qy, qz = quat_mul_t(w, x, y, z, dw, dx, dy, dz)
+    return quat_normalize_t(qw, qx, qy, qz)
 
 
 @njit(cache=True)
 def propagate_attitude(q, omega_b, dt):
     """``q ⊗ exp(½ ω dt)``: exact for a rate constant over the step (body-frame increment)."""
-    dq = quat_from_rotvec(omega_b[0] * dt, omega_b[1] * dt, omega_b[2] * dt)
-    return quat_normalize(quat_mul(q, dq))
+    out = np.empty(4)
+    out[0], out[1], out[2], out[3] = propagate_attitude_t(q[0], q[1], q[2], q[3], omega_b[0],
+                                                          omega_b[1], omega_b[2], dt)
+    return out
+
+
+@njit(cache=True, inline="always")
+def inject_attitude_t(w, x, y, z, e0, e1, e2):
+    """The attitude part of :func:`inject_error`, ``exp(ε_n) ⊗ q``, as a tuple."""
+    dw, dx, dy, dz = quat_from_rotvec_t(e0, e1, e2)
+    qw, qx, qy, qz = quat_mul_t(dw, dx, dy, dz, w, x, y, z)
+    return quat_normalize_t(qw, qx, qy, qz)
 
 
 @njit(cache=True)
 def inject_error(q, b_g, dx):
     """Apply an error-state correction: ``q ← exp(ε_n) ⊗ q``, ``b_g ← b_g + δb_g``."""
-    dq = quat_from_rotvec(dx[0], dx[1], dx[2])
-    q_new = quat_normalize(quat_mul(dq, q))
+    q_new = np.empty(4)
+    q_new[0], q_new[1], q_new[2], q_new[3] = inject_attitude_t(q[0], q[1], q[2], q[3], dx[0],
+                                                               dx[1], dx[2])
     b_new = b_g + dx[3:6]
     return q_new, b_new
 
@@ -141,6 +181,19 @@ def skew3(v):
     return S
 
 
+@njit(cache=True, inline="always")
+def gravity_measurement_into(C_nb, f_n, tilt_only, f_b, H):
+    """:func:`gravity_measurement` into ``f_b`` (3) and ``H`` (3, 6)."""
+    f0, f1, f2 = f_n[0], f_n[1], f_n[2]
+    f_b[0], f_b[1], f_b[2] = mat3t_vec(C_nb, f0, f1, f2)
+    for i in range(3):  # row i of Cᵀ [f×] is c_i × f, c_i the column i of C
+        H[i, 0], H[i, 1], H[i, 2] = cross3(C_nb[0, i], C_nb[1, i], C_nb[2, i], f0, f1, f2)
+        if tilt_only:
+            H[i, 2] = 0.0
+        for j in range(3, 6):
+            H[i, j] = 0.0
+
+
 @njit(cache=True)
 def gravity_measurement(C_nb, f_n, tilt_only=False):
     """Predicted specific force ``f_b = C_nbᵀ f_n`` and its Jacobian ``H`` (3×6).
@@ -149,23 +202,37 @@ def gravity_measurement(C_nb, f_n, tilt_only=False):
     ``f_n`` the specific force depends on the heading too, which makes the heading
     observable from the accelerometer only as well as that acceleration is known (1 Hz
     GPS differences are not): the heading is then left to the magnetometer and course."""
-    f_b = C_nb.T @ f_n
-    H = np.zeros((3, 6))
-    H[:, 0:3] = C_nb.T @ skew3(f_n)
-    if tilt_only:
-        H[:, 2] = 0.0
+    f_b = np.empty(3)
+    H = np.empty((3, 6))
+    gravity_measurement_into(C_nb, f_n, tilt_only, f_b, H)
     return f_b, H
+
+
+@njit(cache=True, inline="always")
+def heading_row_into(vx, vy, vz, heading_only, H):
+    """The Jacobian row (1×6) of the heading of the NED direction ``v`` into ``H``."""
+    h2 = vx * vx + vy * vy
+    tilt_x, tilt_y = 0.0, 0.0
+    if not heading_only and h2 > 0.0:
+        tilt_x, tilt_y = -vz * vx / h2, -vz * vy / h2
+    H[0, 0], H[0, 1], H[0, 2] = tilt_x, tilt_y, 1.0
+    H[0, 3], H[0, 4], H[0, 5] = 0.0, 0.0, 0.0
 
 
 @njit(cache=True)
 def _heading_row(vx, vy, vz, heading_only):
-    H = np.zeros((1, 6))
-    h2 = vx * vx + vy * vy
-    H[0, 2] = 1.0
-    if not heading_only and h2 > 0.0:
-        H[0, 0] = -vz * vx / h2
-        H[0, 1] = -vz * vy / h2
+    H = np.empty((1, 6))
+    heading_row_into(vx, vy, vz, heading_only, H)
     return H
+
+
+@njit(cache=True, inline="always")
+def mag_heading_innovation_into(C_nb, mag_b, declination, heading_only, H):
+    """:func:`mag_heading_innovation` with ``H`` (1, 6) written in place: returns
+    ``(ν, m_n,x, m_n,y, m_n,z)``."""
+    mx, my, mz = mat3_vec(C_nb, mag_b[0], mag_b[1], mag_b[2])
+    heading_row_into(mx, my, mz, heading_only, H)
+    return wrap(declination - math.atan2(my, mx)), mx, my, mz
 
 
 @njit(cache=True)
@@ -174,16 +241,33 @@ def mag_heading_innovation(C_nb, mag_b, declination, heading_only):
 
     Returns ``(ν, H, m_n)``: ``ν = wrap(decl − atan2(m_n,y, m_n,x))`` equals the
     tilt-compensated true heading minus the estimated yaw; ``m_n = C_nb m_b``."""
-    m_n = C_nb @ mag_b
-    nu = wrap(declination - math.atan2(m_n[1], m_n[0]))
-    return nu, _heading_row(m_n[0], m_n[1], m_n[2], heading_only), m_n
+    H = np.empty((1, 6))
+    m_n = np.empty(3)
+    nu, m_n[0], m_n[1], m_n[2] = mag_heading_innovation_into(C_nb, mag_b, declination,
+                                                             heading_only, H)
+    return nu, H, m_n
+
+
+@njit(cache=True, inline="always")
+def x_axis_heading_t(w, x, y, z):
+    """Heading of the body x axis of the unit quaternion ``(w, x, y, z)``: ``atan2(C21, C11)``
+    of its :func:`dcm_from_quat`, as :func:`course_innovation` takes it."""
+    return math.atan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z))
+
+
+@njit(cache=True, inline="always")
+def course_innovation_into(C_nb, course, H):
+    """:func:`course_innovation` with ``H`` (1, 6) written in place: returns ``ν``."""
+    heading_row_into(C_nb[0, 0], C_nb[1, 0], C_nb[2, 0], False, H)
+    return wrap(course - math.atan2(C_nb[1, 0], C_nb[0, 0]))
 
 
 @njit(cache=True)
 def course_innovation(C_nb, course):
     """GPS course over ground minus the heading of the body x axis, and ``H`` (1×6)."""
-    psi_x = math.atan2(C_nb[1, 0], C_nb[0, 0])
-    return wrap(course - psi_x), _heading_row(C_nb[0, 0], C_nb[1, 0], C_nb[2, 0], False)
+    H = np.empty((1, 6))
+    nu = course_innovation_into(C_nb, course, H)
+    return nu, H
 
 
 @njit(cache=True)

@@ -66,6 +66,7 @@ from mponav.models.ahrs import (
     quat_normalize,
     skew3,
 )
+from mponav.models.ins_fast import error_jacobian_into
 from mponav.models.strapdown import earth_rates_nb, radii_nb
 
 __all__ = [
@@ -138,38 +139,12 @@ def _rate_partials(lat, alt, v):
 def error_jacobian(lat, alt, v, C_nb, f_n, tau_g, tau_a):
     """Continuous error dynamics ``F`` (15×15) at the estimate (``f_n`` = C_nb f_b, the
     bias-corrected specific force in NED).  ``tau_g``, ``tau_a`` (s): bias correlation
-    times (``inf`` = random walk)."""
+    times (``inf`` = random walk).  The entries are written by
+    :func:`mponav.models.ins_fast.error_jacobian_into` (the blocks of the module docstring
+    with the partials of :func:`_rate_partials` and :func:`_gravity_partials`; at most 66
+    nonzero, :data:`mponav.models.ins_fast.F_PATTERN`)."""
     F = np.zeros((15, 15))
-    R_N, R_E = radii_nb(lat)
-    rn, re = R_N + alt, R_E + alt
-    t = math.tan(lat)
-    # position
-    F[0, 0] = -v[2] / rn
-    F[0, 2] = v[0] / rn
-    F[1, 0] = v[1] * t / rn
-    F[1, 1] = -v[2] / re - v[0] * t / rn
-    F[1, 2] = v[1] / re
-    for i in range(3):
-        F[i, 3 + i] = 1.0
-    w_ie, w_en = earth_rates_nb(lat, alt, v)
-    Wie_p, Wen_p, Wen_v = _rate_partials(lat, alt, v)
-    Sv = skew3(v)
-    # velocity
-    F[3:6, 0:3] = Sv @ (2.0 * Wie_p + Wen_p)
-    dg_dlat, dg_dh = _gravity_partials(lat, alt)
-    F[5, 0] += dg_dlat / rn
-    F[5, 2] += -dg_dh
-    F[3:6, 3:6] = -skew3(2.0 * w_ie + w_en) + Sv @ Wen_v
-    F[3:6, 6:9] = -skew3(f_n)
-    F[3:6, 12:15] = -C_nb
-    # attitude
-    F[6:9, 0:3] = -(Wie_p + Wen_p)
-    F[6:9, 3:6] = -Wen_v
-    F[6:9, 6:9] = -skew3(w_ie + w_en)
-    F[6:9, 9:12] = -C_nb
-    for i in range(3):
-        F[9 + i, 9 + i] = -1.0 / tau_g
-        F[12 + i, 12 + i] = -1.0 / tau_a
+    error_jacobian_into(F, lat, alt, v, C_nb, f_n, tau_g, tau_a)
     return F
 
 
