@@ -3,6 +3,9 @@ import os
 # one BLAS thread, as the command line uses (see mponav/cli/__init__.py): small matrices
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
+# a command-line test compiles the kernels in the run, as before: the short log's uncompiled
+# first run and its background compile are tested on their own (tests/test_first_run.py)
+os.environ.setdefault("MPONAV_UNCOMPILED_FIRST_RUN", "0")
 
 import warnings
 

@@ -202,6 +202,17 @@ def test_a_value_the_estimator_rejects_names_the_key():
         profiles.select_params(["mpo"], None, ["horizon_s=0"])
 
 
+@pytest.mark.parametrize("methods, text", [
+    (["ekf"], "gate_acc_chi2=0"), (["mpo"], "gate_heading_chi2=0"), (["ekf"], "mag_ref_norm=0"),
+    (["ekf"], "mag_ref_norm=-1"), (["ekf"], "mag_ref_dip_deg=100"), (["ins-ekf"], "gate_pos_chi2=0"),
+    (["ins-mpo"], "gate_vel_chi2=0"), (["ins-ekf"], "mag_ref_norm=0"),
+])
+def test_a_zero_gate_or_reference_norm_is_refused_before_any_kernel_divides(methods, text):
+    # the compiled kernels divide without a check (NumPy's rule), so these must never reach them
+    with pytest.raises(ConfigError, match=text.split("=")[0].replace("_deg", "_rad")):
+        profiles.select_params(methods, None, [text])
+
+
 # ---- TOML files and precedence -----------------------------------------------------------
 
 def test_toml_file_top_level_per_method_and_profile(tmp_path):

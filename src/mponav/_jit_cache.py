@@ -51,7 +51,8 @@ try:  # the builtin module: hashlib would also load OpenSSL (~2-3 ms at every im
 except ImportError:  # pragma: no cover
     from hashlib import blake2b
 
-__all__ = ["KEEP", "NOT_COMPILED", "PACKAGE_DIR", "cache_key", "configure", "resolve", "source_files"]
+__all__ = ["KEEP", "NOT_COMPILED", "PACKAGE_DIR", "cache_key", "configure", "mark_ready", "ready", "resolve",
+           "source_files"]
 
 #: the package whose sources key the cache (the folder holding this file)
 PACKAGE_DIR = os.path.dirname(os.path.abspath(__file__))
@@ -66,6 +67,9 @@ _KEY_RE = re.compile(r"[0-9a-f]{16}")
 
 #: the cache folder in effect after configure() (None: numba's default locators)
 active_dir: str | None = None
+#: whether ``active_dir`` outlives the process (False with MPONAV_NUMBA_CACHE=off)
+persistent = False
+_READY = ".ready-"  # marker files: the kernels of one method are in this key's folder
 
 
 #: parts of the package that no module holding or feeding compiled code imports (the
@@ -221,7 +225,7 @@ def resolve(package_dir: str = PACKAGE_DIR, environ=None) -> str | None:
 
 def configure(package_dir: str = PACKAGE_DIR, environ=None) -> str | None:
     """Point numba's cache at the keyed folder (see the module docstring); returns it."""
-    global active_dir
+    global active_dir, persistent
     environ = os.environ if environ is None else environ
     path = resolve(package_dir, environ)
     if path is None:
@@ -247,4 +251,32 @@ def configure(package_dir: str = PACKAGE_DIR, environ=None) -> str | None:
         if isinstance(old, dict):
             old["NUMBA_CACHE_DIR"] = path
     active_dir = path
+    persistent = environ.get(ENV_SWITCH, "").strip().lower() not in _OFF
     return path
+
+
+# ---- which methods' kernels this key's folder already holds --------------------------------
+# A marker per method, written after a compiled run of it (the folder is keyed on every
+# source, so an edit starts with no marker).  Reading one costs a stat, not a numba import:
+# the command line decides with it whether a short log runs uncompiled (mponav.cli.compile).
+
+def _marker(name: str) -> str | None:
+    if active_dir is None or not persistent or not re.fullmatch(r"[a-z0-9-]+", name):
+        return None
+    return os.path.join(active_dir, _READY + name)
+
+
+def ready(name: str) -> bool:
+    """Whether method ``name``'s kernels were compiled into the persistent cache."""
+    m = _marker(name)
+    return m is not None and os.path.exists(m)
+
+
+def mark_ready(name: str) -> None:
+    """Record that method ``name`` ran compiled with this cache (no-op without one)."""
+    m = _marker(name)
+    if m is not None and not os.path.exists(m):
+        try:
+            os.close(os.open(m, os.O_CREAT | os.O_WRONLY, 0o644))
+        except OSError:
+            pass

@@ -215,6 +215,18 @@ def _print_reader_notes(log, ui: Ui) -> list[str]:
     return notes
 
 
+def _mark_compiled(name: str) -> None:
+    """After a compiled run of a method, record that its kernels are in the cache (the next
+    short log of it then runs compiled, see :mod:`mponav.cli.compile`)."""
+    from mponav.cli.compile import COMPILED_METHODS
+
+    numba = sys.modules.get("numba")
+    if name in COMPILED_METHODS and numba is not None and not numba.config.DISABLE_JIT:
+        from mponav import _jit_cache
+
+        _jit_cache.mark_ready(name)
+
+
 def _run_one(name: str, estimator, log, ui: Ui, mag_cal, printed: list[str],
              own_notes: list[str] | None = None, *, label: str = ""):
     """Run one estimator with a progress bar; print its own notes not already said.  With
@@ -234,6 +246,7 @@ def _run_one(name: str, estimator, log, ui: Ui, mag_cal, printed: list[str],
             bar.close()
     if math.isnan(est.runtime_s):  # the estimator did not time itself
         est.runtime_s = time.perf_counter() - t0
+    _mark_compiled(name)
     mine = [str(n) for n in (est.info or {}).get("notes", [])]
     caught_notes = _warning_notes(caught)
     own = _new_notes(mine, printed) + caught_notes
@@ -849,6 +862,16 @@ def _run_chunked(args, ui: Ui, total_rows: int) -> int:
 
 
 def _cmd_run(args, ui: Ui) -> int:
+    from mponav.cli import compile as jit
+
+    uncompiled = jit.begin_uncompiled(args.method, args.log)  # before numba is imported
+    code = _run_log(args, ui)
+    if uncompiled:
+        jit.end_uncompiled(args.method, ui)
+    return code
+
+
+def _run_log(args, ui: Ui) -> int:
     _select_params(args, [args.method])  # the method and its parameters checked before reading
     fmt = args.out_format or _out_format(args.out)
     if fmt != "csv" and args.extra:
@@ -1037,6 +1060,9 @@ COMMANDS: dict[str, Command] = {
                      *_lazy("mponav.cli.bench")),
     "report": Command("reproduce every table and figure (simulations, real data, INS, speed) "
                       "as report.html / report.md / results.json", *_lazy("mponav.cli.report")),
+    "compile": Command("compile the estimators' kernels now (else a short log's first run "
+                       "runs them uncompiled and compiles them in the background)",
+                       *_lazy("mponav.cli.compile")),
     "params": Command("list the parameter profiles and every method's parameters "
                       "(default, unit, meaning)", _add_params_cmd, _cmd_params),
 }
