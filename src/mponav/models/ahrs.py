@@ -91,17 +91,20 @@ def quat_normalize(q):
 
 
 @njit(cache=True, inline="always")
+def dcm_t(w, x, y, z):
+    """``C_nb`` of the unit quaternion ``(w, x, y, z)`` as a row-major 9-tuple."""
+    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
+
+
+@njit(cache=True, inline="always")
 def dcm_from_quat_into(C, w, x, y, z):
     """``C ← C_nb`` of the unit quaternion ``(w, x, y, z)``."""
-    C[0, 0] = 1 - 2 * (y * y + z * z)
-    C[0, 1] = 2 * (x * y - w * z)
-    C[0, 2] = 2 * (x * z + w * y)
-    C[1, 0] = 2 * (x * y + w * z)
-    C[1, 1] = 1 - 2 * (x * x + z * z)
-    C[1, 2] = 2 * (y * z - w * x)
-    C[2, 0] = 2 * (x * z - w * y)
-    C[2, 1] = 2 * (y * z + w * x)
-    C[2, 2] = 1 - 2 * (x * x + y * y)
+    c = dcm_t(w, x, y, z)
+    C[0, 0], C[0, 1], C[0, 2] = c[0], c[1], c[2]
+    C[1, 0], C[1, 1], C[1, 2] = c[3], c[4], c[5]
+    C[2, 0], C[2, 1], C[2, 2] = c[6], c[7], c[8]
 
 
 @njit(cache=True)

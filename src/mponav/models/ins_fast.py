@@ -32,6 +32,13 @@ import math
 from numba import njit
 
 from mponav import earth
+from mponav.models.ahrs import (
+    dcm_from_quat_into,
+    dcm_t,
+    quat_from_rotvec_t,
+    quat_mul_t,
+    quat_normalize_t,
+)
 
 __all__ = [
     "F_NNZ",
@@ -64,48 +71,11 @@ F_PATTERN = (
 F_NNZ = sum(len(r) for r in F_PATTERN)
 
 
-# ---- quaternions and DCM on tuples -----------------------------------------------------
-@njit(cache=True, error_model="numpy")
-def quat_mul_t(p, q):
-    """:func:`mponav.models.ahrs.quat_mul` on 4-tuples."""
-    return (p[0] * q[0] - p[1] * q[1] - p[2] * q[2] - p[3] * q[3],
-            p[0] * q[1] + p[1] * q[0] + p[2] * q[3] - p[3] * q[2],
-            p[0] * q[2] - p[1] * q[3] + p[2] * q[0] + p[3] * q[1],
-            p[0] * q[3] + p[1] * q[2] - p[2] * q[1] + p[3] * q[0])
-
-
-@njit(cache=True, error_model="numpy")
-def quat_from_rotvec_t(r0, r1, r2):
-    """:func:`mponav.models.ahrs.quat_from_rotvec` as a 4-tuple."""
-    angle = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
-    k = 0.5 - angle * angle / 48.0 if angle < 1e-4 else math.sin(0.5 * angle) / angle
-    return math.cos(0.5 * angle), k * r0, k * r1, k * r2
-
-
-@njit(cache=True, error_model="numpy")
-def quat_normalize_t(q):
-    """:func:`mponav.models.ahrs.quat_normalize` on a 4-tuple (w ≥ 0)."""
-    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    s = -1.0 / n if q[0] < 0.0 else 1.0 / n
-    return q[0] * s, q[1] * s, q[2] * s, q[3] * s
-
-
-@njit(cache=True, error_model="numpy")
-def dcm_t(q):
-    """:func:`mponav.models.ahrs.dcm_from_quat` as a row-major 9-tuple."""
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
-
-
+# ---- the attitude algebra is models.ahrs's (scalar forms); its slots here --------------
 @njit(cache=True, error_model="numpy")
 def dcm_into(C, q):
-    """``C`` (3, 3) ← :func:`mponav.models.ahrs.dcm_from_quat` of ``q``."""
-    c = dcm_t(q)
-    for i in range(3):
-        for j in range(3):
-            C[i, j] = c[3 * i + j]
+    """``C`` (3, 3) ← ``C_nb`` of the quaternion slots ``q`` (an indexable of 4)."""
+    dcm_from_quat_into(C, q[0], q[1], q[2], q[3])
 
 
 # ---- WGS-84 terms at one latitude ------------------------------------------------------
@@ -165,9 +135,9 @@ def strapdown_t(nav, w, f, dt):
     the new attitude (row-major 9-tuple)."""
     lat, lon, alt = nav[0], nav[1], nav[2]
     v0, v1, v2 = nav[3], nav[4], nav[5]
-    q = (nav[6], nav[7], nav[8], nav[9])
+    qw, qx, qy, qz = nav[6], nav[7], nav[8], nav[9]
     # attitude: body rate relative to the navigation frame, ω_in at the start of the step
-    c0 = dcm_t(q)
+    c0 = dcm_t(qw, qx, qy, qz)
     s, c, t, R_N, R_E, _ = lat_terms(lat)
     rn, re = R_N + alt, R_E + alt
     e0, e1, e2 = transport_rate(t, rn, re, v0, v1)
@@ -175,11 +145,15 @@ def strapdown_t(nav, w, f, dt):
     th0 = (w[0] - (c0[0] * i0 + c0[3] * i1 + c0[6] * i2)) * dt
     th1 = (w[1] - (c0[1] * i0 + c0[4] * i1 + c0[7] * i2)) * dt
     th2 = (w[2] - (c0[2] * i0 + c0[5] * i1 + c0[8] * i2)) * dt
-    cm = dcm_t(quat_mul_t(q, quat_from_rotvec_t(0.5 * th0, 0.5 * th1, 0.5 * th2)))
+    h0, h1, h2, h3 = quat_from_rotvec_t(0.5 * th0, 0.5 * th1, 0.5 * th2)
+    mw, mx, my, mz = quat_mul_t(qw, qx, qy, qz, h0, h1, h2, h3)
+    cm = dcm_t(mw, mx, my, mz)
     fn0 = cm[0] * f[0] + cm[1] * f[1] + cm[2] * f[2]
     fn1 = cm[3] * f[0] + cm[4] * f[1] + cm[5] * f[2]
     fn2 = cm[6] * f[0] + cm[7] * f[1] + cm[8] * f[2]
-    q_new = quat_normalize_t(quat_mul_t(q, quat_from_rotvec_t(th0, th1, th2)))
+    d0, d1, d2, d3 = quat_from_rotvec_t(th0, th1, th2)
+    pw, px, py, pz = quat_mul_t(qw, qx, qy, qz, d0, d1, d2, d3)
+    q_new = quat_normalize_t(pw, px, py, pz)
     # velocity: Coriolis, transport and gravity at the mid-step point (fixed point, 2 passes)
     u0, u1, u2 = v0, v1, v2
     lat_dot, alt_dot = v0 / rn, -v2
@@ -204,7 +178,7 @@ def strapdown_t(nav, w, f, dt):
     lat_new = lat + 0.5 * dt * (r0_lat + u0 / (RN1 + alt1))
     lon_new = lon + 0.5 * dt * (r0_lon + u1 / ((RE1 + alt1) * c1))
     return ((lat_new, lon_new, alt1, u0, u1, u2, q_new[0], q_new[1], q_new[2], q_new[3]),
-            (fn0, fn1, fn2), dcm_t(q_new))
+            (fn0, fn1, fn2), dcm_t(q_new[0], q_new[1], q_new[2], q_new[3]))
 
 
 @njit(cache=True, error_model="numpy")
