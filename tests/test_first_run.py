@@ -52,7 +52,7 @@ def test_a_cold_short_run_is_uncompiled_equal_and_starts_the_compile(short_log, 
         again = subprocess.run([sys.executable, "-m", "mponav", "run", str(short_log), "--method",
                                 "ekf", "--out", str(tmp_path / "u2.csv")], env=_cold_env(tmp_path),
                                capture_output=True, text=True, timeout=300, check=False)
-        assert again.returncode == 0 and "(already under way)" in again.stderr
+        assert again.returncode == 0 and "already under way" in again.stderr
     finally:
         try:
             os.killpg(pid, signal.SIGTERM)

@@ -70,12 +70,14 @@ def begin_uncompiled(method: str, log: str) -> bool:
 def end_uncompiled(method: str, ui) -> None:
     """After an uncompiled run: start the background compile and say what happened."""
     pid = start_background(method)
-    where = f" (pid {pid}, log {_log_path(method)})" if pid else " (already under way)"
+    said = (f"they are being compiled in the background (pid {pid}, log {_log_path(method)}), "
+            "about a minute, for the next run" if pid else
+            "their compile in the background is already under way" if pid is None else
+            "the background compile could not be started")
     ui.note(f"{method}'s compiled kernels are not built yet, so this short log ran the same "
-            f"code uncompiled (the same results, hundreds of times slower per sample); they are being "
-            f"compiled in the background{where}, about a minute, for the next run. "
-            f"'mponav compile' builds them in the foreground; {ENV_FIRST_RUN}=0 compiles "
-            "within the run")
+            "code uncompiled (the same results, hundreds of times slower per sample); "
+            f"{said}. 'mponav compile' builds them in the foreground; {ENV_FIRST_RUN}=0 "
+            "compiles within the run")
 
 
 def _lock_path(method: str) -> str:
@@ -87,8 +89,9 @@ def _log_path(method: str) -> str:
 
 
 def start_background(method: str) -> int | None:
-    """Start ``mponav compile --methods METHOD`` detached, at low priority; its pid, or None
-    when one is already running (a lock younger than :data:`_LOCK_AGE_S`) or cannot start."""
+    """Start ``mponav compile --methods METHOD`` detached, at low priority; its pid, None
+    when one is already running (a lock younger than :data:`_LOCK_AGE_S`), 0 when it cannot
+    start."""
     lock = _lock_path(method)
     try:
         if time.time() - os.stat(lock).st_mtime < _LOCK_AGE_S:
@@ -98,8 +101,10 @@ def start_background(method: str) -> int | None:
         pass
     try:
         os.close(os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644))
+    except FileExistsError:
+        return None  # another run took the lock just now
     except OSError:
-        return None
+        return 0
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_DISABLE_JIT"}
     kw = {"start_new_session": True} if os.name == "posix" else {}
     try:
@@ -111,7 +116,7 @@ def start_background(method: str) -> int | None:
                 close_fds=True, **kw)
     except OSError:
         os.unlink(lock)
-        return None
+        return 0
     return proc.pid
 
 
