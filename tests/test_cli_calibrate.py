@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _datadir import in_data_dir  # the configured data directory
 
 from mponav.calibration import (
     EllipsoidCalibration,
@@ -19,7 +20,7 @@ from mponav.calibration import (
 )
 from mponav.cli.main import main
 
-BROAD = Path(__file__).resolve().parents[2] / "shared" / "data" / "broad"
+BROAD = in_data_dir("broad")
 
 
 @pytest.fixture(scope="module")
@@ -230,8 +231,12 @@ def test_broad_attached_magnet_trials(capsys, tmp_path):
 @pytest.fixture(scope="module")
 def drives(tmp_path_factory):
     """Simulated car drives (hard and soft iron) as native log folders."""
-    from test_mag_calibration import (CAR_ONE_DIRECTION, CAR_THREE_LEGS, CAR_TWO_DIRECTIONS,
-                                      sim_drive)
+    from test_mag_calibration import (
+        CAR_ONE_DIRECTION,
+        CAR_THREE_LEGS,
+        CAR_TWO_DIRECTIONS,
+        sim_drive,
+    )
 
     from mponav.io import write_native
 

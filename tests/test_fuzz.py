@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _datadir import in_data_dir  # the configured data directory
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 from test_cli import _edit  # the suite's CSV editing helpers
@@ -192,7 +193,7 @@ def test_fuzz_broad_mat_bytes(pos, flips, cut):
         check_promise(p, code, out, err, caught, Path(tmp) / "o.csv")
 
 
-ULOG = Path(__file__).resolve().parents[2] / "shared" / "data" / "px4-ulog" / "sample.ulg"
+ULOG = in_data_dir("px4-ulog", "sample.ulg")
 
 
 @pytest.mark.skipif(not ULOG.is_file(), reason=f"real data absent: {ULOG}")
