@@ -4,6 +4,7 @@ declination is the user's, the model's at a given place and date, or none (magne
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 import pytest
@@ -75,3 +76,28 @@ def test_bad_arguments_are_refused():
     a.update([0, 0, 0], [0, 0, -9.81], t=1.0)
     with pytest.raises(ConfigError, match="increase"):
         a.update([0, 0, 0], [0, 0, -9.81], t=1.0)
+
+
+@pytest.mark.parametrize("method", ["ekf", "mpo", "ins-mpo"])
+def test_a_step_after_run_continues_with_the_parameters_settled_for_the_log(car, method):
+    # run() settles parameters for the log (declination, ranges, ...) into params_used; a step
+    # after it must design and check saturation with those, the ones its kernel array holds
+    est = make_estimator(method)
+    assert est.params_used is est.params  # fresh: what was given
+    est.run(car)
+    settled = est.params_used
+    assert settled is not est.params
+    if method == "ekf":
+        np.testing.assert_array_equal(est._p, settled.to_array())
+        return
+    seen = []
+    real = est._update_gain
+    est._update_gain = lambda params: (seen.append(params), real(params))[1]
+    mod = sys.modules[type(est).__module__]
+    est.gain_state[mod.G_VALID] = 0.0  # no valid design: the next step designs
+    if hasattr(mod, "G_NEED"):  # the INS MPO designs when its step asks (at a GPS epoch)
+        est.gain_state[mod.G_NEED] = 1.0
+    est.step(car.imu.t[-1] + 0.01, car.imu.gyr_b[-1], car.imu.acc_b[-1])
+    assert seen and all(p is settled for p in seen)
+    est.reset()
+    assert est.params_used is est.params

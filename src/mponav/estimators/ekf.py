@@ -310,6 +310,7 @@ class EkfAhrs(SlicedRun, KalmanState):
         self.state = core.new_state()
         self.P = np.zeros((6, 6))
         self._p = self.params.to_array()
+        self.params_used = self.params  # what _p holds; begin() settles it for a log
 
     def step(self, t: float, gyr_b, acc_b, mag_b=None, gps=None) -> np.ndarray:
         """One IMU sample (rad/s, m/s²); ``mag_b`` (3,) or (M, 3) samples that arrived since
@@ -317,7 +318,7 @@ class EkfAhrs(SlicedRun, KalmanState):
         mags = np.zeros((0, 3)) if mag_b is None else np.atleast_2d(np.asarray(mag_b, float))
         gyr_b, acc_b = np.asarray(gyr_b, float), np.asarray(acc_b, float)
         ekf_step(self.state, self.P, self._p, float(t), gyr_b, acc_b, np.ascontiguousarray(mags),
-                 _gps_rows(gps), _step_saturation(self.params, gyr_b, acc_b))
+                 _gps_rows(gps), _step_saturation(self.params_used, gyr_b, acc_b))
         return self.state[core.S_Q : core.S_Q + 4].copy()
 
     # run() is SlicedRun.run: begin, advance, end_notes

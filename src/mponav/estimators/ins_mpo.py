@@ -552,6 +552,7 @@ class InsMpo(core.InsRun):
         self.gain_state[G_MARGIN_TAU] = 1.0
         self.Lt = np.zeros((15, N_CH))
         self._p = self.params.ins.to_array()
+        self.params_used = self.params  # what _p holds; begin() settles it for a log
         pr = self.params
         mp = np.zeros(MP_SIZE)
         mp[M_ANGLE], mp[M_NORM_TOL], mp[M_SPEED] = pr.recompute_angle_rad, pr.recompute_norm_tol, pr.recompute_speed_m_s
@@ -600,7 +601,7 @@ class InsMpo(core.InsRun):
     def step(self, t: float, gyr_b, acc_b, mag_b=None, gps=None) -> np.ndarray:
         """One IMU sample; arguments and result as :meth:`InsEkf.step`."""
         if mpo_needs_gain(self.state, self.gain_state, self._mp):
-            self._update_gain(self.params)
+            self._update_gain(self.params_used)  # the parameters the kernel runs with
         mags = np.zeros((0, 3)) if mag_b is None else np.atleast_2d(np.asarray(mag_b, float))
         rows = np.zeros((0, 7)) if gps is None else np.atleast_2d(np.asarray(gps, float))
         if rows.shape[1] != 7:

@@ -669,6 +669,7 @@ class MpoAhrs(SlicedRun):
         mag_dt_s = 0.02 if mag_dt_s is None else mag_dt_s
         self.Lt = np.zeros((6, N_CH))
         self._p = self.params.ahrs.to_array()
+        self.params_used = self.params  # what _p holds; begin() settles it for a log
         self._mp = self._schedule_array(imu_dt_s, mag_dt_s, gps_dt_s)
         self.gain_seconds = 0.0
         self.last_gain_info = None
@@ -769,13 +770,14 @@ class MpoAhrs(SlicedRun):
         """One IMU sample; arguments as :meth:`mponav.estimators.ekf.EkfAhrs.step`."""
         from mponav.estimators.ekf import _gps_rows, _step_saturation
 
+        params = self.params_used  # the parameters the kernel runs with (self._p)
         if mpo_needs_gain(self.state, self.gain_state, self._mp):
-            self._update_gain(self.params)
+            self._update_gain(params)
         mags = np.zeros((0, 3)) if mag_b is None else np.atleast_2d(np.asarray(mag_b, float))
         gyr_b, acc_b = np.asarray(gyr_b, float), np.asarray(acc_b, float)
         mpo_step(self.state, self.gain_state, self.Lt, self._p, self._mp, float(t), gyr_b, acc_b,
                  np.ascontiguousarray(mags), _gps_rows(gps),
-                 _step_saturation(self.params.ahrs, gyr_b, acc_b))
+                 _step_saturation(params.ahrs, gyr_b, acc_b))
         return self.state[core.S_Q : core.S_Q + 4].copy()
 
     # run() is SlicedRun.run: begin, advance, end_notes
@@ -785,13 +787,13 @@ class MpoAhrs(SlicedRun):
         prepared log)``."""
         ahrs, notes, log = prepare_run(self.params.ahrs, log, mag_cal)
         params = self.params.replace(ahrs=ahrs)
-        self.params_used = params
         med = lambda x, d: float(np.median(np.diff(x))) if x is not None and len(x) > 1 else d
         self.reset(
             imu_dt_s=med(log.imu.t, 0.01),
             mag_dt_s=med(log.mag.t, 0.02) if log.mag is not None and len(log.mag) else None,
             gps_dt_s=med(log.gps.t if log.gps is not None else None, 1.0),
         )
+        self.params_used = params
         self._p = params.ahrs.to_array()
         return notes, log
 
