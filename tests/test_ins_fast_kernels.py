@@ -13,6 +13,7 @@ import math
 import numpy as np
 import pytest
 
+from mponav import earth
 from mponav.estimators import ins_core as core
 from mponav.estimators import kalman
 from mponav.estimators.ins_ekf import InsEkf, ins_ekf_kernel
@@ -33,6 +34,42 @@ def _random_point(rng):
     return lat, alt, v, dcm_from_quat(q), rng.normal(0.0, 10.0, 3)
 
 
+def _gravity_partials(lat, alt):
+    """``(∂g/∂lat, ∂g/∂h)`` of :func:`mponav.earth.gravity` (NumPy, the dense formulas)."""
+    s, c = math.sin(lat), math.cos(lat)
+    s2 = s * s
+    d = 1.0 - earth.E2 * s2
+    g0 = earth.GAMMA_E * (1.0 + earth.K_SOMIGLIANA * s2) / math.sqrt(d)
+    dg0 = earth.GAMMA_E * (2.0 * earth.K_SOMIGLIANA * s * c / math.sqrt(d)
+                           + (1.0 + earth.K_SOMIGLIANA * s2) * earth.E2 * s * c / d**1.5)
+    a1 = 2.0 / earth.A * (1.0 + earth.F + earth.M_RATIO - 2.0 * earth.F * s2)
+    hf = 1.0 - a1 * alt + 3.0 / earth.A**2 * alt * alt
+    dhf_dlat = 2.0 / earth.A * 4.0 * earth.F * s * c * alt
+    return dg0 * hf + g0 * dhf_dlat, g0 * (-a1 + 6.0 / earth.A**2 * alt)
+
+
+def _rate_partials(lat, alt, v):
+    """Partials of ω_ie_n and ω_en_n w.r.t. δp (NED m) and δv: ``(Wie_p, Wen_p, Wen_v)``."""
+    R_N, R_E = radii_nb(lat)
+    rn, re = R_N + alt, R_E + alt
+    s, c, t = math.sin(lat), math.cos(lat), math.tan(lat)
+    om = earth.OMEGA_IE
+    Wie_p = np.zeros((3, 3))
+    Wie_p[0, 0] = -om * s / rn  # δlat = δp_N / rn
+    Wie_p[2, 0] = -om * c / rn
+    Wen_p = np.zeros((3, 3))
+    Wen_p[2, 0] = -v[1] / (re * c * c) / rn
+    # δh = −δp_D
+    Wen_p[0, 2] = v[1] / re**2
+    Wen_p[1, 2] = -v[0] / rn**2
+    Wen_p[2, 2] = -v[1] * t / re**2
+    Wen_v = np.zeros((3, 3))
+    Wen_v[0, 1] = 1.0 / re
+    Wen_v[1, 0] = -1.0 / rn
+    Wen_v[2, 1] = -t / re
+    return Wie_p, Wen_p, Wen_v
+
+
 def _dense_error_jacobian(lat, alt, v, C, f_n, tau_g, tau_a):
     """The error Jacobian of the module docstring of :mod:`mponav.models.ins` from its
     3×3 blocks (NumPy; the formulas of the former dense ``error_jacobian``)."""
@@ -43,10 +80,10 @@ def _dense_error_jacobian(lat, alt, v, C, f_n, tau_g, tau_a):
     F[1, 0], F[1, 1], F[1, 2] = v[1] * t / rn, -v[2] / re - v[0] * t / rn, v[1] / re
     F[0:3, 3:6] = np.eye(3)
     w_ie, w_en = earth_rates_nb(lat, alt, v)
-    Wie_p, Wen_p, Wen_v = ins._rate_partials(lat, alt, v)
+    Wie_p, Wen_p, Wen_v = _rate_partials(lat, alt, v)
     Sv = skew(v)
     F[3:6, 0:3] = Sv @ (2.0 * Wie_p + Wen_p)
-    dg_dlat, dg_dh = ins._gravity_partials(lat, alt)
+    dg_dlat, dg_dh = _gravity_partials(lat, alt)
     F[5, 0] += dg_dlat / rn
     F[5, 2] -= dg_dh
     F[3:6, 3:6] = -skew(2.0 * w_ie + w_en) + Sv @ Wen_v
@@ -138,7 +175,14 @@ def test_lat_terms_equal_the_wgs84_twins():
             np.testing.assert_allclose(ins_fast.gravity_at(s, sq, alt), gravity_nb(lat, alt),
                                        rtol=4e-16)
             np.testing.assert_allclose(ins_fast.gravity_partials_at(s, c, sq, alt),
-                                       ins._gravity_partials(lat, alt), rtol=1e-14, atol=1e-20)
+                                       _gravity_partials(lat, alt), rtol=1e-14, atol=1e-20)
+            # and that reference is the derivative of mponav.earth.gravity (central differences)
+            h_lat, h_alt = 1e-6, 1e-2
+            fd = ((earth.gravity(lat + h_lat, alt) - earth.gravity(lat - h_lat, alt)) / (2 * h_lat),
+                  (earth.gravity(lat, alt + h_alt) - earth.gravity(lat, alt - h_alt)) / (2 * h_alt))
+            dg_dlat, dg_dh = _gravity_partials(lat, alt)
+            assert dg_dlat == pytest.approx(fd[0], rel=1e-6, abs=1e-7)  # |∂g/∂lat| ≲ 0.05
+            assert dg_dh == pytest.approx(fd[1], rel=1e-6, abs=1e-12)  # ∂g/∂h ≈ −3.1e-6
 
 
 def test_strapdown_t_is_strapdown_step():

@@ -81,33 +81,17 @@ def saturation_noise(P, C_nb, rate_sat, dt):
                     P[a, b] += v * C_nb[a, i] * C_nb[b, i]
 
 
-@njit(cache=True)
-def _update(P, nu, H, r, gate, heading_only, kw, rv, dx):
-    """Soft-gated update with isotropic variance ``r`` (:func:`kalman.kalman_update`), the
-    correction into ``dx``; ``rv`` (m,) and ``kw`` work.  Returns True when gated.
-
-    ``heading_only`` zeroes the gain rows of the tilt errors (ε_n,x, ε_n,y): a heading
-    measurement then cannot pull roll and pitch through the covariance's cross terms (the
-    Joseph form keeps P right for such a sub-optimal gain)."""
-    m = nu.shape[0]
-    if m == 1:
-        return _update1(P, nu, H, r, gate, heading_only, kw, rv, dx)
-    if m == 3:
-        return _update3(P, nu, H, r, gate, kw, rv, dx)
-    for i in range(m):
-        rv[i] = r
-    z1 = 2 if heading_only else 0
-    used, _, scale = kalman.kalman_update(P, nu, H, rv, gate, False, 0, z1, dx, kw)
-    return scale > 1.0 or not used
-
-
-# The two sizes the filter uses, with literal sizes (the compiler unrolls the loops,
-# kalman module docstring).  NumPy's division rule (error_model): no exception path, so
-# that numba keeps no reference counts on the arrays; every divisor is checked nonzero
-# first, and a zero gate gives an infinite scale, as the run without compiled code does.
+# The soft-gated update with isotropic variance ``r`` (kalman.kalman_update_n), the
+# correction into ``dx``, ``rv`` (m,) and ``kw`` work; True when gated.  For the two sizes
+# the filter uses, with literal sizes (the compiler unrolls the loops, kalman module
+# docstring).  NumPy's division rule (error_model): no exception path, so that numba
+# keeps no reference counts on the arrays; every divisor is checked nonzero first, and a
+# gate of zero is refused by AhrsParams.
 @njit(cache=True, error_model="numpy")
 def _update1(P, nu, H, r, gate, heading_only, kw, rv, dx):
-    """:func:`_update` of a scalar measurement."""
+    """A scalar measurement.  ``heading_only`` zeroes the gain rows of the tilt errors
+    (ε_n,x, ε_n,y): a heading measurement then cannot pull roll and pitch through the
+    covariance's cross terms (the Joseph form keeps P right for such a sub-optimal gain)."""
     rv[0] = r
     z1 = 2 if heading_only else 0
     used, _, scale = kalman.kalman_update_n(P, nu, H, rv, gate, False, 0, z1, dx, kw, 6, 1)
@@ -116,7 +100,7 @@ def _update1(P, nu, H, r, gate, heading_only, kw, rv, dx):
 
 @njit(cache=True, error_model="numpy")
 def _update3(P, nu, H, r, gate, kw, rv, dx):
-    """:func:`_update` of a 3-vector measurement (no zeroed gain rows)."""
+    """A 3-vector measurement (no zeroed gain rows)."""
     for i in range(3):
         rv[i] = r
     used, _, scale = kalman.kalman_update_n(P, nu, H, rv, gate, False, 0, 0, dx, kw, 6, 3)

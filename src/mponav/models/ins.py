@@ -94,45 +94,6 @@ I_POS, I_VEL, I_ATT, I_BG, I_BA = (slice(0, 3), slice(3, 6), slice(6, 9), slice(
 STATE_NAMES = ("pN", "pE", "pD", "vN", "vE", "vD", "epsN", "epsE", "epsD",
                "bgx", "bgy", "bgz", "bax", "bay", "baz")
 
-_GE, _K, _E2, _A, _F, _M = (earth.GAMMA_E, earth.K_SOMIGLIANA, earth.E2, earth.A, earth.F,
-                            earth.M_RATIO)
-
-
-@njit(cache=True)
-def _gravity_partials(lat, alt):
-    """``(∂g/∂lat, ∂g/∂h)`` of :func:`mponav.earth.gravity`."""
-    s, c = math.sin(lat), math.cos(lat)
-    s2 = s * s
-    d = 1.0 - _E2 * s2
-    g0 = _GE * (1.0 + _K * s2) / math.sqrt(d)
-    dg0 = _GE * (2.0 * _K * s * c / math.sqrt(d) + (1.0 + _K * s2) * _E2 * s * c / d**1.5)
-    a1 = 2.0 / _A * (1.0 + _F + _M - 2.0 * _F * s2)
-    hf = 1.0 - a1 * alt + 3.0 / _A**2 * alt * alt
-    dhf_dlat = 2.0 / _A * 4.0 * _F * s * c * alt
-    return dg0 * hf + g0 * dhf_dlat, g0 * (-a1 + 6.0 / _A**2 * alt)
-
-
-@njit(cache=True)
-def _rate_partials(lat, alt, v):
-    """Partials of ω_ie_n and ω_en_n w.r.t. δp (NED m) and δv: ``(Wie_p, Wen_p, Wen_v)``."""
-    R_N, R_E = radii_nb(lat)
-    rn, re = R_N + alt, R_E + alt
-    s, c, t = math.sin(lat), math.cos(lat), math.tan(lat)
-    om = earth.OMEGA_IE
-    Wie_p = np.zeros((3, 3))
-    Wie_p[0, 0] = -om * s / rn  # δlat = δp_N / rn
-    Wie_p[2, 0] = -om * c / rn
-    Wen_p = np.zeros((3, 3))
-    Wen_p[2, 0] = -v[1] / (re * c * c) / rn
-    # δh = −δp_D
-    Wen_p[0, 2] = v[1] / re**2
-    Wen_p[1, 2] = -v[0] / rn**2
-    Wen_p[2, 2] = -v[1] * t / re**2
-    Wen_v = np.zeros((3, 3))
-    Wen_v[0, 1] = 1.0 / re
-    Wen_v[1, 0] = -1.0 / rn
-    Wen_v[2, 1] = -t / re
-    return Wie_p, Wen_p, Wen_v
 
 
 @njit(cache=True)
@@ -140,9 +101,9 @@ def error_jacobian(lat, alt, v, C_nb, f_n, tau_g, tau_a):
     """Continuous error dynamics ``F`` (15×15) at the estimate (``f_n`` = C_nb f_b, the
     bias-corrected specific force in NED).  ``tau_g``, ``tau_a`` (s): bias correlation
     times (``inf`` = random walk).  The entries are written by
-    :func:`mponav.models.ins_fast.error_jacobian_into` (the blocks of the module docstring
-    with the partials of :func:`_rate_partials` and :func:`_gravity_partials`; at most 66
-    nonzero, :data:`mponav.models.ins_fast.F_PATTERN`)."""
+    :func:`mponav.models.ins_fast.error_jacobian_into` (the blocks of the module docstring;
+    at most 66 nonzero, :data:`mponav.models.ins_fast.F_PATTERN`);
+    ``tests/test_ins_fast_kernels.py`` builds the same matrix from its 3×3 blocks with NumPy."""
     F = np.zeros((15, 15))
     error_jacobian_into(F, lat, alt, v, C_nb, f_n, tau_g, tau_a)
     return F

@@ -107,7 +107,7 @@ def gravity_at(s, sq, alt):
 
 @njit(cache=True, error_model="numpy")
 def gravity_partials_at(s, c, sq, alt):
-    """``(∂g/∂lat, ∂g/∂h)`` (:func:`mponav.models.ins._gravity_partials`) from ``sin``,
+    """``(∂g/∂lat, ∂g/∂h)`` of :func:`mponav.earth.gravity` from ``sin``,
     ``cos`` and ``√d`` of the latitude."""
     s2 = s * s
     d = 1.0 - _E2 * s2
@@ -211,7 +211,7 @@ def error_jacobian_into(F, lat, alt, v, C_nb, f_n, tau_g, tau_a):
     F[1, 2] = v1 / re
     for i in range(3):
         F[i, 3 + i] = 1.0
-    # Earth rate ω_ie, transport rate ω_en and their partials (models.ins._rate_partials):
+    # Earth rate ω_ie, transport rate ω_en and their partials by δp and δv:
     # ∂ω_ie/∂δp: p00 (N), p20 (D); ∂ω_en/∂δp: n20, n02, n12, n22; ∂ω_en/∂δv: 1/re, −1/rn, −t/re
     e0, e1, e2 = transport_rate(t, rn, re, v0, v1)
     w_ie0, w_ie2 = om * c, -om * s
