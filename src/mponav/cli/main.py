@@ -138,7 +138,7 @@ def _make_estimators(names: Sequence[str], params: dict[str, dict] | None = None
 _current_log: list[str] = []
 
 
-def _read_log(path: str, fmt: str | None, opts=()):
+def _read_log(path: str, fmt: str | None, opts=(), *, reference: bool = True):
     p = Path(path)
     if not p.exists():
         raise MponavError(f"{path}: no such file or folder")
@@ -154,7 +154,9 @@ def _read_log(path: str, fmt: str | None, opts=()):
     # A reader's stray Python warning (numpy, h5py, ...) becomes one note of the log.
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        log = read_log(p, format=fmt, **dict(opts))
+        kw = dict(opts)
+        kw.setdefault("reference", reference)  # (a user's --opt reference=...: refused there)
+        log = read_log(p, format=fmt, **kw)
     _reader_warnings(log, caught)
     return log
 
@@ -412,13 +414,15 @@ def _write_estimate_csv(est, path, *, log=None, estimator=None, extras=()) -> tu
     error about north/east/down, the yaw's is about ``att_d``).  One row per input IMU row:
     the rows the reader dropped (``log.meta["imu_dropped_t"]``) are NaN rows at their times.
     """
-    import numpy as np
-
     names, data, fmts, notes = _estimate_rows(est, log=log, estimator=estimator, extras=extras)
     path = Path(path)
     if path.parent != Path(""):
         path.parent.mkdir(parents=True, exist_ok=True)
-    np.savetxt(path, data, delimiter=",", header=",".join(names), comments="", fmt=fmts)
+    from mponav.io.fastcsv import write_fixed
+
+    with open(path, "w", encoding="utf-8") as fh:  # as np.savetxt(path, ..., header=...) writes
+        fh.write(",".join(names) + "\n")
+        write_fixed(fh, data, fmts)
     return path, notes
 
 
@@ -786,6 +790,7 @@ def _run_chunked(args, ui: Ui, total_rows: int) -> int:
     import numpy as np
 
     from mponav.estimators.chunked import ChunkedRun
+    from mponav.io.fastcsv import write_fixed
     from mponav.io.native import NativeSlices
 
     _current_log[:] = [str(args.log)]
@@ -823,7 +828,7 @@ def _run_chunked(args, ui: Ui, total_rows: int) -> int:
                                                           extras=args.extra, north=north)
                 if rows == 0:
                     fh.write(",".join(names) + "\n")
-                np.savetxt(fh, data, delimiter=",", fmt=fmts)
+                write_fixed(fh, data, fmts)
                 rows += len(data)
                 finite = finite or bool(np.isfinite(est.q_wxyz).any())
                 out_notes += [n for n in notes if n not in out_notes]
@@ -879,7 +884,7 @@ def _run_log(args, ui: Ui) -> int:
     total = _chunked_rows(args, fmt)
     if total:
         return _run_chunked(args, ui, total)
-    log = _read_log(args.log, args.format, args.opt)
+    log = _read_log(args.log, args.format, args.opt, reference=False)  # only estimated
     _apply_where(args, log)
     mag_cal = _load_mag_cal(args.mag_cal, log, ui)
     ui.info(_describe_log(log, args.log))

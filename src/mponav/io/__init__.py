@@ -105,12 +105,14 @@ def detect_format(path) -> str:
     )
 
 
-def read_log(path, format: str | None = None, **opts) -> SensorLog:
+def read_log(path, format: str | None = None, *, reference: bool = True, **opts) -> SensorLog:
     """Read a log in any supported format (detected when ``format`` is None).
 
     ``opts`` are the reader's options (e.g. ``dot=1`` for ANSFL, ``gps_rate_hz=1.0``,
     ``columns=``/``units=``/``frame=`` for generic CSV); an unknown option raises
-    :class:`ConfigError` listing the accepted ones.
+    :class:`ConfigError` listing the accepted ones.  ``reference=False``: the reference is
+    not needed (an estimate only), so a reader that keeps it in a file of its own (the
+    native ``reference.csv``) does not read it; the other readers ignore it.
     """
     name = detect_format(path) if format is None else str(format).lower()
     if name not in FORMATS:
@@ -122,12 +124,17 @@ def read_log(path, format: str | None = None, **opts) -> SensorLog:
         raise LogFormatError(path, f"is a folder; format '{name}' reads one file ({info.description})")
     fn = info.read_function()
     params = inspect.signature(fn).parameters
-    accepted = [k for k, v in params.items() if v.kind is inspect.Parameter.KEYWORD_ONLY]
+    accepted = [k for k, v in params.items()
+                if v.kind is inspect.Parameter.KEYWORD_ONLY and k != "reference"]
     unknown = [k for k in opts if k not in accepted]
+    if not isinstance(reference, bool):  # an option of that name given by a user: not one
+        unknown.insert(0, "reference")
     if unknown:
         raise ConfigError(
             f"format '{name}' has no option '{unknown[0]}' (options: {', '.join(accepted) or 'none'})"
         )
+    if not reference and "reference" in params:
+        opts = {**opts, "reference": False}
     log = fn(path, **opts)
     _add_dataset_credit(log, path)
     return log

@@ -91,7 +91,15 @@ def _csv_header(path: Path, delimiter: str) -> tuple[int, list[str], int]:
 
 def _fast_rows(source, delimiter: str, n: int, n_trailing: int, **kw) -> np.ndarray | None:
     """The rows of ``source`` (a path or a list of lines) by ``np.loadtxt``, or None when
-    they need the slow path (a bad field, a line of another width, an empty field)."""
+    they need the slow path (a bad field, a line of another width, an empty field).  A large
+    file is parsed by polars when it can be (:func:`mponav.io.fastcsv.read_rows`: the same
+    array, or None at the least doubt and then ``np.loadtxt`` as ever)."""
+    if isinstance(source, Path) and set(kw) <= {"skiprows", "encoding"}:
+        from mponav.io import fastcsv
+
+        data = fastcsv.read_rows(source, delimiter, n, n_trailing, int(kw.get("skiprows", 0)))
+        if data is not None:
+            return data
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # "input contained no data": reported below
@@ -260,15 +268,132 @@ def iter_numeric_csv(path, rows: int, delimiter: str = ",", *, notes: list | Non
             if done:
                 yield done
 
-    for done in parts():
-        data = np.concatenate([d for d, _ in done]) if len(done) > 1 else done[0][0]
-        nums = np.concatenate([k for _, k in done]) if len(done) > 1 else done[0][1]
+    def groups():
+        for done in parts():
+            data = np.concatenate([d for d, _ in done]) if len(done) > 1 else done[0][0]
+            nums = np.concatenate([k for _, k in done]) if len(done) > 1 else done[0][1]
+            yield data, nums
+
+    start = _polars_start(path, h_index)
+    if start is not None:  # a large file: blocks of its bytes parsed by polars
+        found = _polars_groups(path, start, h_index + 2, rows, delimiter, n, n_trailing, block)
+    else:
+        found = groups()
+    for data, nums in found:
         seen += len(data)
         if len(data):
             yield names, data, nums
     _extra_empty_note(path, extra_empty, notes)
     if not seen:
         raise LogFormatError(path, "header only, no data rows")
+
+
+#: bytes of a large file that :func:`iter_numeric_csv` parses at a time with polars
+_BLOCK_BYTES = 4 << 20
+
+
+def _polars_start(path: Path, h_index: int) -> int | None:
+    """The byte offset of the line after the header when :func:`iter_numeric_csv` may parse
+    the file with polars (at least :data:`mponav.io.fastcsv.MIN_BYTES`, polars importable,
+    the lines up to the header ended as text mode ends them), else None."""
+    from mponav.io import fastcsv
+
+    if path.stat().st_size < fastcsv.MIN_BYTES or fastcsv.polars() is None:
+        return None
+    pos = 0
+    with open(path, "rb") as fh:
+        for _ in range(h_index + 1):
+            line = fh.readline()
+            if not line.endswith(b"\n") or fastcsv._lone_cr(line):
+                return None
+            pos += len(line)
+    return pos
+
+
+def _polars_groups(path: Path, start: int, first_line: int, rows: int, delimiter: str, n: int,
+                   n_trailing: int, text_block):
+    """``(data, line numbers)`` of :func:`iter_numeric_csv` (blocks of ``rows`` data rows, the
+    last one shorter) from the bytes of ``path`` after ``start`` (line ``first_line``): each
+    block of about :data:`_BLOCK_BYTES` whose lines are all plain data rows is parsed by
+    polars (:func:`mponav.io.fastcsv.parse_block`); one it refuses (a null: an empty field,
+    a blank line), one with a comment or a lone carriage return, and the last line without a
+    line end go line by line
+    through ``text_block`` (``(lines, numbers) -> (data, numbers)``: the checks and errors
+    of the text path)."""
+    import io
+
+    from mponav.io import fastcsv
+
+    lineno = first_line
+
+    def as_text(buf: bytes):
+        nonlocal lineno
+        lines: list[str] = []
+        numbers: list[int] = []
+        for line in io.StringIO(buf.decode("utf-8", errors="replace"), newline=None):
+            s = line.strip()
+            if s and not s.startswith("#"):
+                lines.append(line)
+                numbers.append(lineno)
+                if len(lines) == _PARSE_PIECE:
+                    yield text_block(lines, numbers)
+                    lines, numbers = [], []
+            lineno += 1
+        if lines:
+            yield text_block(lines, numbers)
+
+    def pieces():
+        nonlocal lineno
+        size = _BLOCK_BYTES
+        with open(path, "rb") as fh:
+            fh.seek(start)
+            while True:
+                buf = fh.read(size)
+                if not buf:
+                    return
+                cut = buf.rfind(b"\n") + 1
+                if cut == 0:
+                    if len(buf) < size:  # the last line, without its line end
+                        yield from as_text(buf)
+                        return
+                    fh.seek(-len(buf), 1)  # a line longer than the block: a larger one
+                    size *= 2
+                    continue
+                if cut < len(buf):  # the partial line is read again with the next block
+                    fh.seek(cut - len(buf), 1)
+                    body = buf[:cut]
+                else:
+                    body = buf
+                data = None
+                # a comment line (polars would skip it, the text path counts it): as text;
+                # blank lines and odd whitespace come out of polars as a null or an error
+                if b"#" not in body and not fastcsv._lone_cr(body):
+                    data = fastcsv.parse_block(body, delimiter, n, n_trailing)
+                k = body.count(b"\n")
+                if data is not None and data.shape[0] == k:
+                    yield data, np.arange(lineno, lineno + k, dtype=np.int64)
+                    lineno += k
+                else:
+                    yield from as_text(body)
+
+    held_d: list[np.ndarray] = []
+    held_n: list[np.ndarray] = []
+    have = 0
+    for d, nums in pieces():
+        if not len(d):
+            continue
+        held_d.append(d)
+        held_n.append(nums)
+        have += len(d)
+        while have >= rows:
+            data = np.concatenate(held_d) if len(held_d) > 1 else held_d[0]
+            lines = np.concatenate(held_n) if len(held_n) > 1 else held_n[0]
+            yield data[:rows], lines[:rows]
+            held_d, held_n = ([data[rows:]], [lines[rows:]]) if have > rows else ([], [])
+            have -= rows
+    if have:
+        yield (np.concatenate(held_d) if len(held_d) > 1 else held_d[0],
+               np.concatenate(held_n) if len(held_n) > 1 else held_n[0])
 
 
 def data_line_numbers(path) -> list[int]:

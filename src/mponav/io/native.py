@@ -375,14 +375,18 @@ class _Folder:
         return meta
 
 
-def read_native(path) -> SensorLog:
-    """Read a native-format folder (or the path of its ``imu.csv``) into a sanitized :class:`SensorLog`."""
+def read_native(path, *, reference: bool = True) -> SensorLog:
+    """Read a native-format folder (or the path of its ``imu.csv``) into a sanitized :class:`SensorLog`.
+
+    ``reference=False``: ``reference.csv`` is not read at all (the log has no reference),
+    for a run that only estimates (``mponav run``)."""
     f = _Folder(path)
     csv_notes: list[str] = []  # what the CSV reader had to say (a last line cut short)
     imu = f.imu(*_util.read_numeric_csv(f.imu_path, notes=csv_notes))
     mag = f.mag(*_util.read_numeric_csv(f.mag_path, notes=csv_notes)) if f.mag_path.exists() else None
     gps = f.gps(*_util.read_numeric_csv(f.gps_path, notes=csv_notes)) if f.gps_path.exists() else None
-    reference = _read_reference(f.ref_path, f.t_scale, csv_notes) if f.ref_path.exists() else None
+    reference = (_read_reference(f.ref_path, f.t_scale, csv_notes)
+                 if reference and f.ref_path.exists() else None)
     has_pos = gps is not None or (reference is not None and reference.has_position)
     meta = f.log_meta(has_mag=mag is not None, has_pos=has_pos, csv_notes=csv_notes)
     log = SensorLog(imu=imu, mag=mag, gps=gps, reference=reference, meta=meta)
