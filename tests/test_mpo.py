@@ -127,12 +127,14 @@ def test_startup_schedule_converges_the_gyro_bias_faster(sim_logs):
 def test_registry_names_and_bad_parameters():
     assert isinstance(make_estimator("mpo-paper"), MpoPaperAhrs)
     paper = make_estimator("mpo-paper", horizon_s=4.0).params
-    assert paper.startup_margin == paper.reacquire_margin == 0.0 and paper.horizon_s == 4.0
+    assert paper.startup_margin == paper.reacquire_margin == paper.vertical_bias_margin == 0.0
+    assert paper.horizon_s == 4.0
     assert make_estimator("mpo", startup_margin=0.2).params.startup_margin == 0.2
     from mponav.errors import ConfigError
 
     for bad in (dict(startup_margin=-1.0), dict(startup_tau_s=0.0), dict(margin_tol=1.5),
-                dict(stability_margin=float("nan")), dict(horizon_s=0.0), dict(n_terms=0)):
+                dict(stability_margin=float("nan")), dict(horizon_s=0.0), dict(n_terms=0),
+                dict(vertical_bias_margin=-0.1), dict(vertical_bias_tau_s=0.0)):
         with pytest.raises(ConfigError):
             MpoParams(**bad)
 
@@ -170,9 +172,10 @@ def test_mpo_accuracy_beside_the_ekf_with_the_defaults(sim_logs, scenario):
 
 
 def test_schedule_restarts_when_the_course_returns_after_a_gap():
-    """A GPS outage longer than ``reacquire_after_s`` restarts the schedule (with the smaller
-    re-acquisition σ₀) at the first course after it; a shorter one does not."""
-    from mponav.estimators.mpo import G_MARGIN_AMP, G_T0
+    """A GPS outage longer than ``reacquire_after_s`` restarts the vertical-bias schedule
+    (with the smaller re-acquisition σ₀) at the first course after it; a shorter one does
+    not; the start-up schedule (tilt included) is never restarted by the course."""
+    from mponav.estimators.mpo import G_MARGIN_AMP, G_T0, G_VMARGIN_AMP, G_VT0
     from mponav.sim import simulate
 
     for outage, restarts in (((20.0, 35.0), True), ((20.0, 24.0), False)):
@@ -181,12 +184,14 @@ def test_schedule_restarts_when_the_course_returns_after_a_gap():
         # the first fix after it (the test would wait for its evidence, a few fixes later)
         est = MpoAhrs(MpoParams.from_options(course_check=False))
         est.run(log)
-        t0, amp = est.gain_state[G_T0], est.gain_state[G_MARGIN_AMP]
+        assert est.gain_state[G_T0] == log.imu.t[0]
+        assert est.gain_state[G_MARGIN_AMP] == est.params.startup_margin
+        t0, amp = est.gain_state[G_VT0], est.gain_state[G_VMARGIN_AMP]
         if restarts:
             assert outage[1] <= t0 <= outage[1] + 1.5, t0
             assert amp == est.params.reacquire_margin
-        else:
-            assert t0 == log.imu.t[0] and amp == est.params.startup_margin
+        else:  # last (re)started when the first course set the heading, before the outage
+            assert log.imu.t[0] < t0 < outage[0] and amp == est.params.vertical_bias_margin
 
 
 def test_kernel_matches_python_reference_with_the_navigation_frame_lowpass(short_car):

@@ -43,7 +43,9 @@ def test_a_reused_design_passes_the_full_recompute_test(monkeypatch):
         return ok
 
     monkeypatch.setattr(MpoAhrs, "_reuse_design", spy)
-    MpoAhrs().run(simulate("flight", seed=2, duration_s=200.0))
+    # (a design can be reused once every schedule has ended: the vertical-bias one drops to
+    # its floor after 270 s)
+    MpoAhrs().run(simulate("flight", seed=2, duration_s=400.0))
     assert checked and all(checked)
 
 

@@ -64,7 +64,8 @@ def _random_case(rng):
 @pytest.mark.parametrize("name", list(OPTIONS))
 def test_nav_gain_is_covariant_under_a_yaw_rotation(name):
     """Every channel set with a heading source (magnetometer or course), with and without
-    the course and zero-rate channels, σ = 0 and 0.1: to 1e-9 (measured ≤ 2e-11)."""
+    the course and zero-rate channels, σ = 0 and 0.1, with and without the vertical-bias
+    margin (its projector is unchanged by the rotation): to 1e-9 (measured ≤ 2e-11)."""
     params = MpoParams().replace(**OPTIONS[name]) if OPTIONS[name] else MpoParams()
     rng = np.random.default_rng(7)
     worst = 0.0
@@ -74,12 +75,14 @@ def test_nav_gain_is_covariant_under_a_yaw_rotation(name):
             if not (course or has_mag):
                 continue  # no heading source: see the next test
             margin = 0.1 if trial % 2 else 0.0
+            v_margin = (0.0, 0.2, 0.05)[trial]  # (0.2 > σ = 0.1: it acts)
             b = rng.uniform(-np.pi, np.pi)
             R = Rz(b)
             mn0 = m_n if has_mag else None
             mn1 = R @ m_n if has_mag else None
-            L0, _ = nav_gain(params, C, f_n, mn0, course, *DTS, has_mag, rest, margin)
-            L1, _ = nav_gain(params, R @ C, R @ f_n, mn1, course, *DTS, has_mag, rest, margin)
+            L0, _ = nav_gain(params, C, f_n, mn0, course, *DTS, has_mag, rest, margin, v_margin)
+            L1, _ = nav_gain(params, R @ C, R @ f_n, mn1, course, *DTS, has_mag, rest, margin,
+                             v_margin)
             want = rotated_nav_gain(L0, math.cos(b), math.sin(b))
             worst = max(worst, _rel_error(L1, want, _columns(course, rest)))
     assert worst < 1e-9, worst

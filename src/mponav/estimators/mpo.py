@@ -37,11 +37,13 @@ steady turn the horizontal ``f_n`` turns with the heading and the design is only
 
 Degree of stability.  The design can be made on ``F + σI`` (every eigenvalue of ``F − LH``
 left of ``−σ``).  ``mpo`` schedules ``σ(t) = σ_ss + σ₀ e^{−(t−t₀)/τ}`` from the start
-(``startup_margin``, ``startup_tau_s``) and restarts it with a smaller σ₀ when the GPS course
-returns after a gap (``reacquire_*``): a fixed gain has no memory of the initial
-uncertainty and would converge on the slow time constants of the steady design.  The
-schedule ends on the paper's gain (σ = 0); ``mpo-paper`` (:class:`MpoPaperAhrs`) never
-uses it.  See ``docs/mpo_equations.md``.
+(``startup_margin``, ``startup_tau_s``), and on the gyro bias about the vertical alone a
+slower ``σ_v(t) = σ₀ᵥ / (1 + (t−t₀)/τ_v)`` (``vertical_bias_*``; the design is made on
+``F + σI + (σ_v − σ)⁺ D``, :func:`vertical_bias_subspace`), restarted with a smaller σ₀ᵥ when
+the GPS course returns after a gap (``reacquire_*``): a fixed gain has no memory of the
+initial uncertainty and would converge on the slow time constants of the steady design.
+Both schedules end on the paper's gain (σ = 0); ``mpo-paper`` (:class:`MpoPaperAhrs`) never
+uses them.  See ``docs/mpo_equations.md``.
 
 Saturated gyro.  The observer has no covariance to widen while a gyro axis is pinned at its
 range (:func:`mponav.estimators.common.imu_saturation`): when a saturated run ends the
@@ -73,7 +75,9 @@ __all__ = [
     "MpoPaperAhrs",
     "MpoParams",
     "body_gain",
+    "current_vbias_margin",
     "current_margin",
+    "vertical_bias_subspace",
     "mpo_reference_run",
     "mpo_step",
     "nav_gain",
@@ -95,9 +99,9 @@ G_MAG_USED = 18
 G_REST_NOW = 19  # 1 while the zero-rate channel is active
 G_REST_USED = 20
 G_MARGIN_USED = 21  # degree of stability the gain was designed for, 1/s
-G_T0 = 22  # start of the start-up schedule (initialisation, or a heading aid's return)
+G_T0 = 22  # start of the start-up schedule (initialisation, or a saturated gyro's end)
 G_T_COURSE_LAST = 23  # last time a GPS course was used
-G_MARGIN_AMP = 24  # σ₀ of the schedule running now (start-up or re-acquisition), 1/s
+G_MARGIN_AMP = 24  # σ₀ of the start-up schedule running now, 1/s
 # yaw-aligned design key (see the module docstring, "Gain schedule")
 G_REF_USED = 25  # reference direction of the design (REF_*)
 G_BETA_USED = 26  # its yaw β_used at design time, rad (0 with REF_NONE)
@@ -108,12 +112,15 @@ G_KEY_NOW = 38  # 7: the same now (written by _aligned_key)
 G_MN_USED = 45  # 3: the field in NED the design used (0: none known, heading-only row)
 G_MAG_ROW = 48  # 1 when the design's heading row has the field's tilt terms (mag_heading_only off)
 G_WORK = 49  # 6: work buffer of the corrections; holds the last δx applied
-GAIN_STATE_SIZE = 55
+G_VMARGIN_USED = 55  # vertical-bias degree of stability the gain was designed for, 1/s
+G_VT0 = 56  # start of the vertical-bias schedule (initialisation, or the course back after a gap)
+G_VMARGIN_AMP = 57  # σ₀ of the vertical-bias schedule running now, 1/s
+GAIN_STATE_SIZE = 58
 #: the slots that say which design is in use (what :func:`mpo_needs_gain` compares with)
 _DESIGN_SLOTS = np.r_[G_FN_USED : G_FN_USED + 3, G_COURSE_USED, G_HC_USED : G_HC_USED + 2,
                       G_MAG_USED, G_REST_USED, G_MARGIN_USED, G_REF_USED, G_BETA_USED,
                       G_REF_CS_USED : G_REF_CS_USED + 2, G_KEY_USED : G_KEY_USED + 7,
-                      G_MN_USED : G_MN_USED + 3, G_MAG_ROW]
+                      G_MN_USED : G_MN_USED + 3, G_MAG_ROW, G_VMARGIN_USED]
 #: the designs an MPO keeps for reuse, most recently used first
 #: (:meth:`MpoAhrs._update_gain`): a vehicle that banks into and out of turns, stops and
 #: starts, or gains and loses the course comes back to designs it made before
@@ -160,13 +167,19 @@ M_MARGIN0 = 6  # start-up degree of stability added at t0, 1/s
 M_MARGIN_SS = 7  # steady-state degree of stability, 1/s
 M_MARGIN_TAU = 8  # decay time of the start-up part, s
 M_MARGIN_TOL = 9  # recompute when the margin moved by this fraction
-M_REACQUIRE = 10  # restart the schedule when the GPS course returns after this gap, s
+M_REACQUIRE = 10  # restart the vertical-bias schedule when the GPS course returns after this gap, s
 M_REACQ_MARGIN = 11  # σ₀ of that restarted schedule, 1/s
 M_GATE_OPEN = 12  # consecutive gated course fixes after which the course gate opens
-MP_SIZE = 13
+M_VMARGIN0 = 13  # σ₀ of the vertical-bias schedule at t0, 1/s
+M_VTAU = 14  # its time scale τ_v, s
+MP_SIZE = 15
 
-#: below this (1/s) the start-up part of the margin is dropped: the gain is the steady design
+#: below this (1/s) a schedule's part of the margin is dropped: the gain is the steady design
 MARGIN_FLOOR = 1e-3
+#: ... and the vertical-bias schedule's, whose hyperbolic tail would otherwise last for
+#: thousands of seconds, every step of it a new design: below the steady design's own
+#: vertical-bias rate (−0.004 1/s on the simulated car) it changes the gain little
+VBIAS_MARGIN_FLOOR = 5e-3
 
 N_CH = 8  # gain columns: gravity x/y/z (NED), magnetic heading, GPS course, zero rate x/y/z
 
@@ -211,11 +224,31 @@ class MpoParams:
     startup_tau_s: float = 30.0
     #: recompute the gain when σ(t) has moved by this fraction of the σ it was designed for
     margin_tol: float = 0.25
-    #: restart the start-up schedule when the GPS course comes back after a gap longer than
-    #: this (s; a stop, a GPS outage): the heading has drifted on the gyro and an uncalibrated
-    #: magnetometer meanwhile, and the steady gain would take it back only slowly (inf: never)
+    #: vertical-bias schedule: a degree of stability ``σ_v(t) = σ₀ᵥ / (1 + (t − t₀)/τ_v)``
+    #: on the gyro bias about the vertical only, σ₀ᵥ this value (1/s): the design model is
+    #: ``F + σ(t) I + (σ_v(t) − σ(t))⁺ D``, ``D`` the projector on that bias direction.  The
+    #: vertical bias is the weakest-observed state (a heading aid sees it only through the
+    #: heading's drift), and the steady design corrects it on a time constant of minutes
+    #: (pole −0.004 1/s on the simulated car): the bias error left by the start, or by a
+    #: stretch on an uncalibrated magnetometer, held the heading degrees off for minutes, and
+    #: the exponential start-up schedule has decayed by then.  A hyperbolic decay is the shape
+    #: of a Kalman–Bucy gain on a random constant, which the EKF's covariance gives it on its
+    #: own; this observer has none, so it prescribes one, on that direction only (tilt and
+    #: heading are observed at every sample and converge fast on the steady design: a long
+    #: margin there only adds noise).  0 switches it off (``mpo-paper``).  Started at t₀,
+    #: restarted when the heading is set outright from the course (the first heading of a
+    #: log without magnetometer).  σ₀ᵥ and τ_v were chosen from a grid on simulation seeds
+    #: that no reported figure uses and on the real datasets (docs/studies.md, issue 11)
+    vertical_bias_margin: float = 0.05
+    #: τ_v of the vertical-bias schedule, s
+    vertical_bias_tau_s: float = 30.0
+    #: restart the vertical-bias schedule when the GPS course comes back after a gap longer
+    #: than this (s; a stop, a GPS outage): heading and vertical bias drifted on the gyro and
+    #: an uncalibrated magnetometer meanwhile, and the steady gain would take the bias back
+    #: only slowly (inf: never).  The tilt did not drift (gravity kept it): the restarted
+    #: schedule is the vertical-bias one, not the start-up one
     reacquire_after_s: float = 10.0
-    #: σ₀ of the restarted schedule, 1/s (smaller than at start-up: only the heading drifted)
+    #: σ₀ of the restarted vertical-bias schedule, 1/s
     reacquire_margin: float = 0.05
     #: the heading gate opens for the GPS course after this many consecutive course fixes
     #: outside it, until one is inside again (0: never).  The EKF gates on ν²/(HPHᵀ + r), whose
@@ -235,12 +268,14 @@ class MpoParams:
             raise ConfigError(f"alpha must be >= 0, got {self.alpha!r}")
         if int(self.gate_open_after) != self.gate_open_after or self.gate_open_after < 0:
             raise ConfigError(f"gate_open_after must be an integer >= 0, got {self.gate_open_after!r}")
-        for name in ("stability_margin", "startup_margin", "reacquire_margin"):
+        for name in ("stability_margin", "startup_margin", "reacquire_margin", "vertical_bias_margin"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ConfigError(f"{name} must be a finite number >= 0 [1/s], got {v!r}")
-        if not (math.isfinite(self.startup_tau_s) and self.startup_tau_s > 0):
-            raise ConfigError(f"startup_tau_s must be > 0, got {self.startup_tau_s!r}")
+        for name in ("startup_tau_s", "vertical_bias_tau_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ConfigError(f"{name} must be > 0, got {v!r}")
         if not (self.reacquire_after_s > 0):
             raise ConfigError(f"reacquire_after_s must be > 0, got {self.reacquire_after_s!r}")
         if not (0 < self.margin_tol < 1):
@@ -279,6 +314,18 @@ def current_margin(s, gs, mp):
     if extra < MARGIN_FLOOR:
         extra = 0.0
     return mp[M_MARGIN_SS] + extra
+
+
+@njit(cache=True)
+def current_vbias_margin(s, gs, mp):
+    """The vertical-bias schedule's degree of stability σ_v(t) (1/s) at the last sample time."""
+    x = gs[G_VMARGIN_AMP] / (1.0 + (s[core.S_T] - gs[G_VT0]) / mp[M_VTAU])
+    return x if x >= VBIAS_MARGIN_FLOOR else 0.0
+
+
+@njit(cache=True)
+def _margin_moved(now, used, tol):
+    return abs(now - used) > tol * max(used, MARGIN_FLOOR)
 
 
 @njit(cache=True)
@@ -349,8 +396,9 @@ def mpo_needs_gain(s, gs, mp):
     corrections of the next sample apply."""
     if s[core.S_INIT] == 0.0:
         return False
-    used = gs[G_MARGIN_USED]
-    if abs(current_margin(s, gs, mp) - used) > mp[M_MARGIN_TOL] * max(used, MARGIN_FLOOR):
+    if _margin_moved(current_margin(s, gs, mp), gs[G_MARGIN_USED], mp[M_MARGIN_TOL]):
+        return True
+    if _margin_moved(current_vbias_margin(s, gs, mp), gs[G_VMARGIN_USED], mp[M_MARGIN_TOL]):
         return True
     if (gs[G_VALID] == 0.0 or gs[G_COURSE_NOW] != gs[G_COURSE_USED]
             or gs[G_MAG_ON] != gs[G_MAG_USED] or gs[G_REST_NOW] != gs[G_REST_USED]):
@@ -435,6 +483,8 @@ def mpo_init(s, gs, p, mp, t, gyr, acc, mags, gps, sat):
     core.core_init(s, p, t, gyr, acc, mags, gps, sat)
     gs[G_T0] = t
     gs[G_MARGIN_AMP] = mp[M_MARGIN0]
+    gs[G_VT0] = t
+    gs[G_VMARGIN_AMP] = mp[M_VMARGIN0]
     gs[G_T_COURSE_LAST] = -np.inf
     gs[G_FN_NOW : G_FN_NOW + 3] = 0.0
     gs[G_FN_NOW + 2] = -p[core.P_G]
@@ -443,13 +493,23 @@ def mpo_init(s, gs, p, mp, t, gyr, acc, mags, gps, sat):
 @njit(cache=True)
 def _restart_schedule(s, gs, mp, t, amp):
     """Restart the convergence schedule at ``t`` with σ₀ ``amp`` (1/s), unless the schedule
-    running now is still stronger: the course back after a gap (``reacquire_margin``), a
-    saturated gyro run just ended (``startup_margin``: the attitude was propagated with a
-    rate short of the true one by an unknown amount, and this observer has no covariance to
-    say so)."""
+    running now is still stronger: a saturated gyro run just ended (``startup_margin``: the
+    attitude was propagated with a rate short of the true one by an unknown amount, and
+    this observer has no covariance to say so)."""
     if current_margin(s, gs, mp) - mp[M_MARGIN_SS] < amp:
         gs[G_T0] = t
         gs[G_MARGIN_AMP] = amp
+
+
+@njit(cache=True)
+def _restart_vbias_schedule(s, gs, mp, t, amp):
+    """Restart the vertical-bias schedule at ``t`` with σ₀ᵥ ``amp`` (1/s) unless the one
+    running now is still stronger: the course back after a gap (``reacquire_margin``), the
+    heading set outright from the course (``vertical_bias_margin``: the first heading of a
+    log without magnetometer, or the course replacing a magnetometer heading)."""
+    if current_vbias_margin(s, gs, mp) < amp:
+        gs[G_VT0] = t
+        gs[G_VMARGIN_AMP] = amp
 
 
 @njit(cache=True)
@@ -469,9 +529,9 @@ def mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps, sat):
         gs[G_COURSE_NOW] = 1.0 if active else 0.0
         if active:
             if t - gs[G_T_COURSE_LAST] > mp[M_REACQUIRE] and gs[G_T_COURSE_LAST] > -np.inf:
-                # the course is back after a gap: converge fast again (unless the
-                # schedule running now is still stronger than a restarted one)
-                _restart_schedule(s, gs, mp, t, mp[M_REACQ_MARGIN])
+                # the course is back after a gap: the vertical bias converges fast again
+                # (unless the schedule running now is still stronger)
+                _restart_vbias_schedule(s, gs, mp, t, mp[M_REACQ_MARGIN])
             gs[G_T_COURSE_LAST] = t
             nu, H, r, dtc = core.course_meas(s, p, t, C, gps[i, 4])
             gs[G_HC_NOW] = H[0, 0]
@@ -479,6 +539,9 @@ def mpo_step(s, gs, Lt, p, mp, t, gyr, acc, mags, gps, sat):
             if core.course_realign(s, p, nu):
                 core.yaw_reset(s, nu, core.YAW_FROM_COURSE)
                 C = model.dcm_from_quat(s[core.S_Q : core.S_Q + 4])
+                # the first heading, or a better one than the magnetometer's: the vertical
+                # bias was seen through no heading, or a wrong one, until now
+                _restart_vbias_schedule(s, gs, mp, t, mp[M_VMARGIN0])
                 continue
             core.first_course(s, p)  # the heading source is the course from now on
             scale = kalman.gate_scale(nu * nu / r, core.course_gate(s, p, nu * nu / r, mp[M_GATE_OPEN]))
@@ -578,22 +641,39 @@ def linearisation(C_nb, f_n, m_n=None, course_active=False, heading_only=True, r
 PSEUDO_HEADING_R = 1e6
 
 
+def vertical_bias_subspace(C_nb) -> np.ndarray:
+    """``D`` (6 × 6): the projector on the gyro bias about the vertical,
+    ``C_bn e_d e_dᵀ C_nb`` in the body-axis bias block (zero elsewhere).  It is unchanged by
+    a rotation about the vertical, so the design stays yaw-covariant."""
+    v = np.asarray(C_nb, float)[2, :]  # the NED down axis in body axes
+    D = np.zeros((6, 6))
+    D[3:6, 3:6] = np.outer(v, v)
+    return D
+
+
 def body_gain(params: MpoParams, C_nb, f_n, m_n, course_active, dt_acc, dt_mag, dt_gps,
-              has_mag=True, rest=False, margin=None):
+              has_mag=True, rest=False, margin=None, vertical_bias_margin=0.0):
     """The observer gain ``L`` (6 × channels) at attitude ``C_nb`` in the model's own
     coordinates (body-axis bias, body-axis gravity residual), straight from
     :func:`mponav.mpo.observer_gain`.
 
     ``margin`` σ (1/s; default ``params.stability_margin``): the design model is
     ``F + σI``, so ``F − LH`` has every eigenvalue left of ``−σ``; ``F + σI`` is unstable
-    (the integrators move to ``+σ``), so the data weighting becomes ``alpha + σ``."""
+    (the integrators move to ``+σ``), so the data weighting becomes ``alpha + σ``.
+
+    ``vertical_bias_margin`` σ_v (1/s): the gyro bias about the vertical
+    (:func:`vertical_bias_subspace` ``D``) gets ``max(σ, σ_v)``, i.e. ``F + σI + (σ_v − σ)⁺ D``;
+    the data weighting is then ``alpha + max(σ, σ_v)``."""
     from mponav.mpo import observer_gain
 
     a = params.ahrs
     sigma = params.stability_margin if margin is None else float(margin)
     F, H, chans = linearisation(C_nb, f_n, m_n, course_active, a.mag_heading_only, rest,
                                 a.gravity_heading)
+    sigma_v = max(float(vertical_bias_margin), sigma)  # that direction has at least σ
     F = F + sigma * np.eye(F.shape[0])
+    if sigma_v > sigma:
+        F = F + (sigma_v - sigma) * vertical_bias_subspace(C_nb)
     Q = model.process_noise_density(a.gyro_arw_rad_sqrt_s, a.gyro_bias_rw_rad_s_sqrt_s)
     r = [a.acc_sigma_m_s2**2 * dt_acc] * 3
     r.append(a.mag_heading_sigma_rad**2 * dt_mag if has_mag else PSEUDO_HEADING_R)
@@ -603,18 +683,19 @@ def body_gain(params: MpoParams, C_nb, f_n, m_n, course_active, dt_acc, dt_mag, 
         r += [max(a.gyro_arw_rad_sqrt_s**2, a.zero_rate_sigma_min_rad_s**2 * dt_acc)] * 3
     L, info = observer_gain(
         F, H, Q, np.diag(r), horizon=params.horizon_s, n_terms=int(params.n_terms),
-        alpha=params.alpha + sigma, return_info=True,
+        alpha=params.alpha + sigma_v, return_info=True,
     )
     info["margin"] = sigma
+    info["vertical_bias_margin"] = sigma_v
     return L, chans, info
 
 
 def nav_gain(params: MpoParams, C_nb, f_n, m_n, course_active, dt_acc, dt_mag, dt_gps,
-             has_mag=True, rest=False, margin=None):
+             has_mag=True, rest=False, margin=None, vertical_bias_margin=0.0):
     """``L̃ = T L M⁻¹`` (6 × 8): the gain in NED coordinates, invariant under attitude
     changes that leave the linearisation's invariants (f_n, heading rows) alone."""
     L, chans, info = body_gain(params, C_nb, f_n, m_n, course_active, dt_acc, dt_mag, dt_gps,
-                               has_mag, rest, margin)
+                               has_mag, rest, margin, vertical_bias_margin)
     Lt = np.zeros((6, N_CH))
     # rows: bias body → NED; columns: gravity residual body → NED (ν_n = C ν_b, so L M⁻¹ = L Cᵀ)
     Lb = L.copy()
@@ -692,6 +773,8 @@ class MpoAhrs(SlicedRun):
         mp[M_REACQUIRE] = self.params.reacquire_after_s
         mp[M_REACQ_MARGIN] = self.params.reacquire_margin
         mp[M_GATE_OPEN] = self.params.gate_open_after
+        mp[M_VMARGIN0] = self.params.vertical_bias_margin
+        mp[M_VTAU] = self.params.vertical_bias_tau_s
         return mp
 
     def _update_gain(self, params_used: MpoParams) -> None:
@@ -710,9 +793,11 @@ class MpoAhrs(SlicedRun):
         t0 = time.perf_counter()
         rest = gs[G_REST_NOW] > 0
         margin = current_margin(s, gs, mp)
+        v_margin = current_vbias_margin(s, gs, mp)
         self.Lt, info = nav_gain(params_used, C, f_n, m_n, course, mp[M_DT_ACC], mp[M_DT_MAG],
-                                 mp[M_DT_GPS], has_mag, rest, margin)
+                                 mp[M_DT_GPS], has_mag, rest, margin, v_margin)
         gs[G_MARGIN_USED] = margin
+        gs[G_VMARGIN_USED] = v_margin
         self.gain_seconds += time.perf_counter() - t0
         self.last_gain_info = info
         self.cond_max = max(self.cond_max, float(info.get("cond_Omega", 0.0)))
@@ -821,6 +906,7 @@ class MpoAhrs(SlicedRun):
             "gain_seconds": self.gain_seconds,
             "cond_Omega_max": self.cond_max,
             "startup_margin": params.startup_margin,
+            "vertical_bias_margin": params.vertical_bias_margin,
         }
         return Estimate(self.name, t[first:], q_out[first:], runtime,
                         extra={"gyro_bias_b": b_out[first:]}, info=info)
@@ -844,11 +930,13 @@ class MpoAhrs(SlicedRun):
 
 class MpoPaperAhrs(MpoAhrs):
     """The MPO exactly as the paper designs it: one fixed design (no prescribed degree of
-    stability, no start-up or re-acquisition schedule: ``stability_margin = startup_margin
-    = reacquire_margin = 0``), the gain still following the linearisation."""
+    stability, no start-up, vertical-bias or re-acquisition schedule: ``stability_margin =
+    startup_margin = vertical_bias_margin = reacquire_margin = 0``), the gain still
+    following the linearisation."""
 
     #: what makes it the paper's design
-    FIXED = {"stability_margin": 0.0, "startup_margin": 0.0, "reacquire_margin": 0.0}
+    FIXED = {"stability_margin": 0.0, "startup_margin": 0.0, "vertical_bias_margin": 0.0,
+             "reacquire_margin": 0.0}
 
     name = "mpo-paper"
 
