@@ -183,12 +183,10 @@ def test_course_is_used_only_when_along_x_on_simulated_vehicles(sim_logs, scenar
 
 @pytest.mark.slow
 @pytest.mark.parametrize(("method", "scenario"), [
-    ("ekf", "multirotor"), ("ekf", "rover"), ("mpo", "multirotor"),
-    pytest.param("mpo", "rover", marks=pytest.mark.xfail(strict=True, reason=(
-        "open (issue 10/11): the MPO's roll on the simulated rover is 0.30° with GPS "
-        "against 0.26° without (pitch 0.21° against 0.36°); with stability_margin=0.01 and "
-        "gate_open_after=3 it passes (0.266° against 0.235°), but those are not the "
-        "defaults (benchmarks/choose_mpo_schedule.py)"))),
+    # mpo-rover passes only within the allowance (2026-12-24: roll 0.295° with GPS against
+    # 0.262° without, the bound 0.2951°; pitch 0.21° against 0.36°): it was a strict xfail
+    # at 0.30° until the vertical-bias schedule
+    ("ekf", "multirotor"), ("ekf", "rover"), ("mpo", "multirotor"), ("mpo", "rover"),
 ])
 def test_gps_never_makes_tilt_worse_on_simulated_vehicles(sim_logs, scenario, method):
     """With GPS, roll and pitch at least as good as without it (a 5 % + 0.02° allowance for

@@ -82,11 +82,14 @@ def test_run_and_compare_a_log_with_duplicates(duplicated_log, capsys, tmp_path)
     code, _, err = run_cli(capsys, "run", duplicated_log, "-m", "ekf", "-o", out_csv)
     assert code == 0, err
     assert "note: 1 duplicated imu timestamp dropped" in err
-    assert "note: 1 duplicated reference timestamp dropped" in err
+    # run only estimates: it does not read reference.csv, so it has nothing to say of it
+    assert "reference" not in err.split("streams:")[-1].split("\n")[0]
+    assert "duplicated reference timestamp" not in err
     assert len(out_csv.read_text().splitlines()) == N + 1
     code, out, err = run_cli(capsys, "compare", duplicated_log, "--methods", "ekf")
     assert code == 0, err
     assert err.count("duplicated gps timestamp") == 1  # said once, before the run
+    assert "note: 1 duplicated reference timestamp dropped" in err  # compare scores on it
     assert any(l.startswith("ekf") for l in out.splitlines())
 
 

@@ -401,8 +401,8 @@ def _estimate_rows(est, *, log=None, estimator=None, extras=(), north=None):
     return [n for n, _, _ in cols], data, [f for _, _, f in cols], notes
 
 
-def _write_estimate_csv(est, path, *, log=None, estimator=None, extras=()) -> tuple[Path, list[str]]:
-    """The output CSV of ``mponav run``; returns ``(path, notes)``.
+def _write_estimate_csv(est, path, *, log=None, estimator=None, extras=()) -> tuple[Path, list[str], int]:
+    """The output CSV of ``mponav run``; returns ``(path, notes, data rows written)``.
 
     Columns, units in the names: ``t_s,roll_deg,pitch_deg,yaw_deg,qw,qx,qy,qz`` (z-y-x Euler
     angles and the quaternion body→NED, ``qw >= 0``), for an INS then
@@ -423,7 +423,7 @@ def _write_estimate_csv(est, path, *, log=None, estimator=None, extras=()) -> tu
     with open(path, "w", encoding="utf-8") as fh:  # as np.savetxt(path, ..., header=...) writes
         fh.write(",".join(names) + "\n")
         write_fixed(fh, data, fmts)
-    return path, notes
+    return path, notes, len(data)
 
 
 def _compare(log, log_label: str, estimators: dict, ui: Ui, *, mag_cal=None, skip_s=0.0,
@@ -894,10 +894,9 @@ def _run_log(args, ui: Ui) -> int:
     est = _run_one(args.method, estimators[args.method], log, ui, mag_cal, notes,
                    label=str(args.log))
     if fmt == "csv":
-        path, out_notes = _write_estimate_csv(est, args.out, log=log,
-                                              estimator=estimators[args.method], extras=args.extra)
-        with open(path, encoding="utf-8") as fh:
-            rows = sum(1 for _ in fh) - 1
+        path, out_notes, rows = _write_estimate_csv(est, args.out, log=log,
+                                                    estimator=estimators[args.method],
+                                                    extras=args.extra)
     else:
         from mponav.io.export import write
 
