@@ -160,9 +160,9 @@ def test_mpo_accuracy_beside_the_ekf(sim_logs, scenario):
 @pytest.mark.parametrize("scenario", [
     "car",
     pytest.param("flight", marks=pytest.mark.xfail(strict=True, reason=(
-        "open (issue 11): with the one default set the MPO is 2.5-3.7× the EKF on roll and "
-        "pitch of the simulated fixed-wing (1.36° / 1.03° against 0.37° / 0.42°); with "
-        "stability_margin=0.01 and gate_open_after=3, roll 1.7×, pitch and yaw better"))),
+        "open (issue 11): with the one default set the MPO is 2.6× and 1.5× the EKF on roll "
+        "and pitch of the simulated fixed-wing (0.94° / 0.62° against 0.37° / 0.42°; "
+        "1.36° / 1.04° before the vertical-bias schedule of 2026-12-24)"))),
 ])
 def test_mpo_accuracy_beside_the_ekf_with_the_defaults(sim_logs, scenario):
     log = sim_logs[scenario]
