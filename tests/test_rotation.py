@@ -88,3 +88,19 @@ def test_constant_rate_integration_closed_form():
     t = np.linspace(0, 4, 401)
     q = integrate_gyro([1, 0, 0, 0], t, np.tile([0, 0, 0.5], (len(t), 1)))
     np.testing.assert_allclose(r.euler_from_q_wxyz(q[-1]), [0, 0, 2.0], atol=1e-12)
+
+
+def test_euler_from_quaternion_is_the_dcm_route_to_the_bit():
+    """``euler_from_q_wxyz`` reads the seven DCM entries straight from ``q``: the same
+    numbers, bit for bit, as building the DCM first, at gimbal lock too and for quaternions
+    that are not unit."""
+    rng = np.random.default_rng(11)
+    q = rng.normal(size=(20000, 4)) * rng.uniform(0.5, 2.0, size=(20000, 1))
+    locked = r.q_wxyz_from_euler(np.array([[0.3, np.pi / 2, -1.0], [-2.0, -np.pi / 2, 0.4],
+                                         [0.0, np.pi / 2 - 1e-9, 2.0]]))
+    q = np.vstack([q, locked, -locked])
+    want = r.euler_from_C_nb(r.C_nb_from_q_wxyz(q))
+    got = r.euler_from_q_wxyz(q)
+    assert got.shape == want.shape == (len(q), 3)
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(r.euler_from_q_wxyz(q[5]), want[5])  # one quaternion

@@ -80,14 +80,20 @@ def C_nb_from_euler(euler):
 def euler_from_C_nb(C_nb):
     """``(roll, pitch, yaw)`` from a body→NED DCM; see the module note on gimbal lock."""
     C = np.asarray(C_nb, dtype=float)
-    s_pitch = np.clip(-C[..., 2, 0], -1.0, 1.0)
+    return _euler_from_entries(C[..., 0, 0], C[..., 0, 1], C[..., 1, 0], C[..., 1, 1],
+                               C[..., 2, 0], C[..., 2, 1], C[..., 2, 2])
+
+
+def _euler_from_entries(c00, c01, c10, c11, c20, c21, c22):
+    """:func:`euler_from_C_nb` from the seven DCM entries it reads."""
+    s_pitch = np.clip(-c20, -1.0, 1.0)
     pitch = np.arcsin(s_pitch)
-    cos_p = np.hypot(C[..., 2, 1], C[..., 2, 2])
+    cos_p = np.hypot(c21, c22)
     locked = cos_p < GIMBAL_LOCK_COS
-    roll = np.where(locked, 0.0, np.arctan2(C[..., 2, 1], C[..., 2, 2]))
+    roll = np.where(locked, 0.0, np.arctan2(c21, c22))
     # Locked: C = Rz(yaw) Ry(±90°); the 2x2 block [[C01, C02], [C11, C12]] then holds yaw -/+ roll.
-    yaw_locked = np.arctan2(-C[..., 0, 1], C[..., 1, 1])
-    yaw = np.where(locked, yaw_locked, np.arctan2(C[..., 1, 0], C[..., 0, 0]))
+    yaw_locked = np.arctan2(-c01, c11)
+    yaw = np.where(locked, yaw_locked, np.arctan2(c10, c00))
     # Where locked, pitch from asin of a rounded value may be slightly off ±π/2; use the sign.
     pitch = np.where(locked, np.copysign(np.pi / 2, s_pitch), pitch)
     return np.stack([roll, pitch, yaw], -1)
@@ -135,8 +141,15 @@ def q_wxyz_from_C_nb(C_nb):
 
 
 def euler_from_q_wxyz(q_wxyz):
-    """``(roll, pitch, yaw)`` from a quaternion body→NED."""
-    return euler_from_C_nb(C_nb_from_q_wxyz(q_wxyz))
+    """``(roll, pitch, yaw)`` from a quaternion body→NED: ``euler_from_C_nb(C_nb_from_q_wxyz(q))``
+    to the bit, from only the seven DCM entries it reads (the same expressions; a long log's
+    output no longer builds every 3×3 matrix)."""
+    q = q_normalize(q_wxyz)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return _euler_from_entries(
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
 
 
 def q_multiply(p, q):
