@@ -39,9 +39,10 @@ Degree of stability.  The design can be made on ``F + σI`` (every eigenvalue of
 left of ``−σ``).  ``mpo`` schedules ``σ(t) = σ_ss + σ₀ e^{−(t−t₀)/τ}`` from the start
 (``startup_margin``, ``startup_tau_s``), and on the gyro bias about the vertical alone a
 slower ``σ_v(t) = σ₀ᵥ / (1 + (t−t₀)/τ_v)`` (``vertical_bias_*``; the design is made on
-``F + σI + (σ_v − σ)⁺ D``, :func:`vertical_bias_subspace`), restarted with a smaller σ₀ᵥ when
-the GPS course returns after a gap (``reacquire_*``): a fixed gain has no memory of the
-initial uncertainty and would converge on the slow time constants of the steady design.
+``F + σI + (σ_v − σ)⁺ D``, :func:`vertical_bias_subspace`), restarted when the GPS course
+sets the heading outright, and with a smaller σ₀ᵥ when the course returns after a gap
+(``reacquire_*``): a fixed gain has no memory of the initial uncertainty and would
+converge on the slow time constants of the steady design.
 Both schedules end on the paper's gain (σ = 0); ``mpo-paper`` (:class:`MpoPaperAhrs`) never
 uses them.  See ``docs/mpo_equations.md``.
 
@@ -113,7 +114,8 @@ G_MN_USED = 45  # 3: the field in NED the design used (0: none known, heading-on
 G_MAG_ROW = 48  # 1 when the design's heading row has the field's tilt terms (mag_heading_only off)
 G_WORK = 49  # 6: work buffer of the corrections; holds the last δx applied
 G_VMARGIN_USED = 55  # vertical-bias degree of stability the gain was designed for, 1/s
-G_VT0 = 56  # start of the vertical-bias schedule (initialisation, or the course back after a gap)
+G_VT0 = 56  # start of the vertical-bias schedule (initialisation, the course setting the
+#             heading outright, or the course back after a gap)
 G_VMARGIN_AMP = 57  # σ₀ of the vertical-bias schedule running now, 1/s
 GAIN_STATE_SIZE = 58
 #: the slots that say which design is in use (what :func:`mpo_needs_gain` compares with)
